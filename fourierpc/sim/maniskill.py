@@ -553,7 +553,13 @@ def maniskill_demos_main(argv: list[str]) -> int:
     Returns:
         Exit code.
     """
-    parser = argparse.ArgumentParser(prog="fourierpc demos maniskill", description=maniskill_demos_main.__doc__)
+    parser = argparse.ArgumentParser(
+        prog="fourierpc demos maniskill",
+        description=(
+            "Make ManiSkill3 demonstrations (motion-planning solver or scripted expert), replay them to point "
+            "clouds with ManiSkill's replay tool and build the episode cache."
+        ),
+    )
     parser.add_argument("--env", default="PushCube-v1", help="ManiSkill3 env id")
     parser.add_argument("--num", type=int, default=100, help="successful demonstrations to make")
     parser.add_argument("--out", default="data/maniskill", help="output folder")

@@ -519,7 +519,13 @@ def robosuite_demos_main(argv: list[str]) -> int:
     Returns:
         Exit code.
     """
-    parser = argparse.ArgumentParser(prog="fourierpc demos robosuite", description=robosuite_demos_main.__doc__)
+    parser = argparse.ArgumentParser(
+        prog="fourierpc demos robosuite",
+        description=(
+            "Record scripted-expert demonstrations of a robosuite task in RoboCasa's robomimic HDF5 layout, "
+            "replay their states to depth point clouds and build the episode cache."
+        ),
+    )
     parser.add_argument(
         "--env", default="Lift", help="robosuite task with a scripted expert (Lift, Door, NutAssemblySquare)"
     )
