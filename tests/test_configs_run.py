@@ -48,7 +48,8 @@ def test_precision_configs_train_one_batch(config, tmp_path_factory, monkeypatch
     assert (cache).exists()
 
 
-def test_maniskill_config_trains_one_batch(tmp_path, monkeypatch):
+@pytest.mark.parametrize("config", ["maniskill.yaml", "maniskill_quick.yaml"])
+def test_maniskill_configs_train_one_batch(config, tmp_path, monkeypatch):
     from test_data_maniskill import _write_replay
 
     path = tmp_path / "traj.h5"
@@ -57,7 +58,7 @@ def test_maniskill_config_trains_one_batch(tmp_path, monkeypatch):
     args = [
         "fit",
         "--config",
-        "maniskill.yaml",
+        config,
         *TINY_MODEL,
         *TINY_TRAINER,
         *_encoder_args("maniskill"),
@@ -93,7 +94,8 @@ def test_robocasa_config_trains_one_batch(tmp_path, monkeypatch):
 
 
 def test_every_shipped_run_config_is_covered():
-    covered = set(PRECISION) | {"maniskill.yaml", "robocasa.yaml", "real.yaml"}  # each has a test above
+    # each has a test above
+    covered = set(PRECISION) | {"maniskill.yaml", "maniskill_quick.yaml", "robocasa.yaml", "real.yaml"}
     runnable = {c for c in list_configs() if not c.startswith("encoders/")}
     assert runnable <= covered, runnable - covered
 

@@ -221,3 +221,15 @@ def test_real_diffusion_policy_on_precision_env(tmp_path) -> None:
     assert all(e.goal in goals for e in res.episodes)
     assert math.isfinite(cb.history[0]["metrics"]["rollout/precision/length"])
     assert (tmp_path / "run" / "version_0" / "rollouts" / "epoch=0000_precision.html").is_file()
+
+
+def test_json_method_defaults_to_the_encoder_label() -> None:
+    from fourierpc.callbacks.rollout import _method_of
+
+    encoder = {
+        "class_path": "fourierpc.encoders.PointPatch",
+        "init_args": {"point_features": {"class_path": "fourierpc.features.FourierFeatures"}},
+    }
+    assert _method_of(SimpleNamespace(method=None, hparams={"encoder": encoder})) == "PointPatch+FF"
+    assert _method_of(SimpleNamespace(method="Mine", hparams={"encoder": encoder})) == "Mine"
+    assert _method_of(SimpleNamespace(hparams={})) is None

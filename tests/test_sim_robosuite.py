@@ -112,5 +112,13 @@ def test_adapter_matches_converter_frame_and_runs(demos) -> None:
             steps += 1
             done = terminated or truncated
         assert steps == 5 and info["success"] is False and torch.isfinite(obs.points).all()
+
+        def cube_at(seed: int) -> np.ndarray:  # env.sim is rebuilt on every reset: read it afresh
+            env.reset(seed=seed)
+            return np.array(env.env.sim.data.body_xpos[env.env.cube_body_id])
+
+        first, again, other = cube_at(3), cube_at(3), cube_at(4)
+        np.testing.assert_array_equal(first, again)  # same seed, same placement
+        assert np.abs(first - other).max() > 1e-4
     finally:
         env.close()

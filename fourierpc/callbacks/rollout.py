@@ -164,7 +164,8 @@ class RolloutCallback(Callback):
         save_json: Write the per-episode JSON of every evaluation to ``<log_dir>/rollouts/``.
         save_visual: Write a plotly animation of episode 0 of every environment to ``<log_dir>/rollouts/``.
         visual_points: Points per frame kept for the animation.
-        method: ``method`` field of the JSON files (default: the module's ``method`` attribute, if any).
+        method: ``method`` field of the JSON files (default: the module's ``method`` attribute, else a label made
+            from its encoder such as ``"PointPatch+FF"``).
         obs_transform: Applied to every observation batch before the policy sees it (e.g.
             ``GaussianJitter(sigma=0.05, train_only=False)``, the paper's rollout-time noise ablation).
 
@@ -376,5 +377,14 @@ class RolloutCallback(Callback):
 
 
 def _method_of(pl_module: LightningModule) -> str | None:
+    """The module's ``method`` attribute, else a label from its encoder (e.g. ``"PointPatch+FF"``)."""
     method = getattr(pl_module, "method", None)
-    return method if isinstance(method, str) else None
+    if isinstance(method, str):
+        return method
+    from fourierpc.sim.rollout_cli import method_label
+
+    hparams = getattr(pl_module, "hparams", None) or {}
+    encoder = hparams.get("encoder") if hasattr(hparams, "get") else None
+    if encoder is None:
+        encoder = getattr(getattr(pl_module, "model", None), "encoder", None)
+    return method_label(encoder) if encoder is not None else None

@@ -51,6 +51,7 @@ __all__ = [
     "render_depth",
     "robocasa_preprocessor",
     "robosuite_demos_main",
+    "seed_robosuite",
     "warm_up_numba",
 ]
 
@@ -151,6 +152,31 @@ def make_robosuite(env_name: str, cameras: bool, **kwargs: Any) -> Any:
     )
     options.update(kwargs)
     return robosuite.make(env_name, **options)
+
+
+def seed_robosuite(env: Any, seed: int) -> None:
+    """Seed the next ``env.reset()`` of a robosuite (or RoboCasa) env.
+
+    robosuite 1.5 draws object placements and the robot's initial joint noise from ``env.rng`` (a numpy
+    ``Generator`` made once at construction), not from numpy's global generator, and its placement samplers
+    keep a reference to that generator. This replaces ``env.rng`` and the generator of every placement
+    sampler, and also seeds numpy's global generator for code that still uses it.
+
+    Args:
+        env: A robosuite env (``robosuite.make`` result).
+        seed: Episode seed.
+    """
+    rng = np.random.default_rng(int(seed))
+    np.random.seed(int(seed) % (2**32))
+    env.rng = rng
+    stack = [getattr(env, "placement_initializer", None)]
+    while stack:
+        sampler = stack.pop()
+        if sampler is None:
+            continue
+        if hasattr(sampler, "rng"):
+            sampler.rng = rng
+        stack.extend(getattr(sampler, "samplers", {}).values())
 
 
 def warm_up_numba(env_name: str = "Lift", **kwargs: Any) -> None:
@@ -297,7 +323,7 @@ class RobosuiteEnv:
         return Observation(points=cloud[None], proprio=proprio)
 
     def reset(self, seed: int | None = None) -> Observation:
-        """Start an episode (robosuite draws placements from numpy's global generator, seeded here).
+        """Start an episode (placements and robot noise seeded with [`seed_robosuite`][fourierpc.sim.robosuite.seed_robosuite]).
 
         Args:
             seed: Episode seed, or ``None`` for a fresh one.
@@ -307,7 +333,7 @@ class RobosuiteEnv:
         """
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0] % (2**31))
-        np.random.seed(int(seed))
+        seed_robosuite(self._env, int(seed))
         self._generator.manual_seed(int(seed))
         obs = self._env.reset()
         self.goal = self._episode_goal()
@@ -454,7 +480,7 @@ def record_robosuite_demos(
             data = f.create_group("data")
             total = 0
             while successes < num and attempts < max_attempts:
-                np.random.seed(seed + attempts)
+                seed_robosuite(env, seed + attempts)
                 attempts += 1
                 obs = env.reset()
                 expert.reset(env)
