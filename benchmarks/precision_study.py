@@ -7,6 +7,11 @@ JSON per run and finally a paper-style report (bootstrap IQM with 95% intervals;
 
     python benchmarks/precision_study.py --out runs/precision_study            # full grid (GPU-sized)
     python benchmarks/precision_study.py --quick --out runs/precision_study    # the CPU-sized subset
+    python benchmarks/precision_study.py --clearances 0.004 --eval-clearances 0.004 0.008 0.016 \
+        --encoders PointPatch --seeds 0 --voxel-sizes 0.005 --out runs/tolerance   # a tolerance sweep
+
+A tolerance sweep (``--eval-clearances``) trains each policy once and evaluates it at several clearances:
+cheaper than training per clearance, it measures how precisely each policy places the peg.
 
 Runs whose JSON already exists are skipped, so an interrupted study resumes where it stopped. The report is
 ``<out>/report.md`` / ``report.html``; ``fourierpc report <out>/*.json`` rebuilds it.
@@ -23,9 +28,10 @@ from pathlib import Path
 CONFIGS = {"PointPatch": "precision", "DP3": "precision_dp3", "PCM": "precision_pcm"}
 
 
-def condition(clearance: float, voxel: float) -> str:
+def condition(clearance: float, voxel: float, trained_at: float | None = None) -> str:
     """Task label of one study condition (the report's column)."""
-    return f"clearance {clearance * 1000:g} mm, voxel {voxel * 1000:g} mm"
+    label = f"clearance {clearance * 1000:g} mm, voxel {voxel * 1000:g} mm"
+    return label if trained_at is None else f"{label} (trained at {trained_at * 1000:g} mm)"
 
 
 def run_one(encoder: str, ff: bool, seed: int, clearance: float, voxel: float, args: argparse.Namespace) -> dict:
@@ -57,14 +63,20 @@ def run_one(encoder: str, ff: bool, seed: int, clearance: float, voxel: float, a
     t0 = time.perf_counter()
     cli.trainer.fit(cli.model, cli.datamodule)
     train_s = time.perf_counter() - t0
-    env = {"name": "precision", **cli.datamodule.eval_env_kwargs()}
-    result = evaluate(cli.model.deployable(), env, episodes=args.episodes, seed=args.eval_seed, progress=False)
-    doc = result.to_dict()
+    policy = cli.model.deployable()
+    doc: dict = {}
+    episodes = []
+    for eval_clearance in args.eval_clearances or [clearance]:
+        env = {"name": "precision", **cli.datamodule.eval_env_kwargs(), "clearance": eval_clearance}
+        result = evaluate(policy, env, episodes=args.episodes, seed=args.eval_seed, progress=False)
+        doc = doc or result.to_dict()
+        for ep in result.to_dict()["episodes"]:
+            ep["task"] = condition(eval_clearance, voxel, trained_at=clearance if args.eval_clearances else None)
+            episodes.append(ep)
+    doc["episodes"] = episodes
     doc["method"] = encoder + ("+FF" if ff else "")
     doc["train_seed"] = seed
     doc["checkpoint"] = f"{doc['method']}/seed{seed}/{condition(clearance, voxel)}"
-    for ep in doc["episodes"]:
-        ep["task"] = condition(clearance, voxel)
     doc["extra"] = {**doc.get("extra", {}), "train_seconds": train_s, "epochs": args.epochs, "demos": args.demos}
     return doc
 
@@ -82,6 +94,13 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--eval-seed", type=int, default=0, help="episode i of every run resets with seed eval_seed + i")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument(
+        "--eval-clearances",
+        nargs="+",
+        type=float,
+        default=None,
+        help="tolerance sweep: evaluate every policy (trained at each --clearances value) at each of these clearances",
+    )
     p.add_argument("--quick", action="store_true", help="PointPatch only, 1 seed, 2 clearances, 1 density, short runs")
     args = p.parse_args()
     if args.quick:
@@ -104,7 +123,8 @@ def main() -> None:
         for s in args.seeds
     ]
     for i, (enc, ff, seed, clearance, voxel) in enumerate(grid):
-        name = f"{enc}{'_ff' if ff else ''}_s{seed}_c{clearance}_v{voxel}.json"
+        sweep = "_eval" + "-".join(f"{c:g}" for c in args.eval_clearances) if args.eval_clearances else ""
+        name = f"{enc}{'_ff' if ff else ''}_s{seed}_c{clearance}_v{voxel}{sweep}.json"
         path = out / name
         if path.exists():
             doc = json.loads(path.read_text())
@@ -112,11 +132,14 @@ def main() -> None:
             doc = run_one(enc, ff, seed, clearance, voxel, args)
             atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
         docs.append(doc)
-        rate = sum(e["success"] for e in doc["episodes"]) / len(doc["episodes"])
-        print(
-            f"[{i + 1}/{len(grid)}] {doc['method']:>14} seed {seed} {condition(clearance, voxel)}: success {rate:.2f}",
-            flush=True,
-        )
+        rates: dict[str, list[bool]] = {}
+        for ep in doc["episodes"]:
+            rates.setdefault(ep["task"], []).append(bool(ep["success"]))
+        for task, ok in rates.items():
+            print(
+                f"[{i + 1}/{len(grid)}] {doc['method']:>14} seed {seed} {task}: success {sum(ok) / len(ok):.2f}",
+                flush=True,
+            )
     report = build_report(docs, n_boot=50_000, seed=0)
     paths = write_report(report, out, name="report", include_plotlyjs="cdn")
     print(report.to_markdown())

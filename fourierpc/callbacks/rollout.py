@@ -168,6 +168,7 @@ class RolloutCallback(Callback):
             from its encoder such as ``"PointPatch+FF"``).
         obs_transform: Applied to every observation batch before the policy sees it (e.g.
             ``GaussianJitter(sigma=0.05, train_only=False)``, the paper's rollout-time noise ablation).
+        progress: Show a progress bar (episodes done, running success) on rank 0 while evaluating.
 
     Attributes:
         history: One entry per evaluation: ``{"tag", "epoch", "global_step", "metrics"}``.
@@ -193,6 +194,7 @@ class RolloutCallback(Callback):
         visual_points: int = 1024,
         method: str | None = None,
         obs_transform: nn.Module | None = None,
+        progress: bool = True,
     ) -> None:
         super().__init__()
         if isinstance(envs, str | Mapping) or not envs:
@@ -219,6 +221,7 @@ class RolloutCallback(Callback):
         self.visual_points = visual_points
         self.method = method
         self.obs_transform = obs_transform
+        self.progress = progress
         self.history: list[dict[str, Any]] = []
         self.last_results: list[EvalResult] = []
         self.last_files: list[Path] = []
@@ -305,7 +308,7 @@ class RolloutCallback(Callback):
                     local = evaluate(
                         policy, spec, episode_ids=ids, seed=self.seed, num_workers=self.num_workers,
                         num_envs=self.num_envs, max_steps=self.max_steps, episode_timeout=self.episode_timeout,
-                        progress=False, record_episode=record, record_points=self.visual_points,
+                        progress=self.progress and rank == 0, record_episode=record, record_points=self.visual_points,
                         obs_transform=self.obs_transform,
                     )  # fmt: skip
                 except EnvBuildError as err:
