@@ -370,3 +370,77 @@ def test_read_results_errors_name_file_and_key(tmp_path) -> None:
     path.write_text(json.dumps(broken))
     with pytest.raises(ValueError, match=r"bad.json: episodes\[1\]: missing key"):
         read_results(path)
+
+
+class VectorPointReach:
+    """``num_envs`` point-reaching envs behind the vectorised protocol of ``ManiSkillEnv(num_envs=B)``.
+
+    ``reset`` takes one seed per sub-env, ``step`` ``[B, 2]`` actions; rewards, flags and successes come back as
+    arrays and the observation as one batch. Sub-envs keep stepping after their episode ended, as ManiSkill's
+    GPU simulation does. ``fail_seed``: ``step`` raises at step 2 of a batch holding that seed.
+    """
+
+    builds = 0
+
+    def __init__(self, num_envs: int = 3, fail_seed: int | None = None) -> None:
+        VectorPointReach.builds += 1
+        self.envs = [PointReachEnv() for _ in range(num_envs)]
+        self.num_envs = num_envs
+        self.name = "point_reach"
+        self.task = "reach"
+        self.action_dim = 2
+        self.max_episode_steps = 40
+        self.goal: list[str] = [""] * num_envs
+        self.fail_seed = fail_seed
+        self.seeds: list[int] = []
+
+    def reset(self, seed: Sequence[int]) -> Observation:
+        assert len(seed) == self.num_envs
+        self.seeds = list(seed)
+        obs = [env.reset(seed=s) for env, s in zip(self.envs, seed, strict=True)]
+        self.goal = [env.goal for env in self.envs]
+        return Observation.collate(obs)
+
+    def step(self, actions: np.ndarray):
+        assert actions.shape == (self.num_envs, 2)
+        if self.fail_seed in self.seeds and self.envs[0].t == 1:
+            raise RuntimeError("the vectorised simulator crashed")
+        out = [env.step(a) for env, a in zip(self.envs, actions, strict=True)]
+        obs = Observation.collate([o[0] for o in out])
+        reward = np.array([o[1] for o in out])
+        terminated = np.array([o[2] for o in out])
+        return obs, reward, terminated, np.zeros(self.num_envs, bool), {"success": terminated.copy()}
+
+    def close(self) -> None:
+        pass
+
+
+def test_vectorised_env_matches_separate_envs() -> None:
+    """A vectorised env's sub-envs are the slots: same episodes, seeds, batches and results as separate envs."""
+    separate_policy, vector_policy = GreedyPolicy(), GreedyPolicy()
+    separate = evaluate(separate_policy, lambda: PointReachEnv(), episodes=7, seed=5, num_envs=3, progress=False)
+    vector = evaluate(vector_policy, lambda: VectorPointReach(3), episodes=7, seed=5, progress=False)
+    assert vector.extra["num_envs"] == 3
+    assert [r.to_dict() for r in vector.episodes] == [r.to_dict() for r in separate.episodes]
+    assert vector.success_rate == separate.success_rate > 0
+    assert vector_policy.calls == separate_policy.calls  # one batched call per step, short last wave included
+    assert (
+        vector_policy.goals
+        == separate_policy.goals
+        == [[f"reach target {5 + i}" for i in w] for w in ([0, 1, 2], [3, 4, 5], [6])]
+    )
+
+
+def test_vectorised_env_failure_fails_its_wave_and_is_rebuilt() -> None:
+    VectorPointReach.builds = 0
+    res = evaluate(GreedyPolicy(), lambda: VectorPointReach(2, fail_seed=2), episodes=6, seed=0, progress=False)
+    errors = [r.error for r in res.episodes]
+    assert errors[2] and errors[3] and "the vectorised simulator crashed" in errors[2]
+    assert errors[:2] == [None, None] and errors[4:] == [None, None]
+    assert [r.success for r in res.episodes[4:]] == [True, True]
+    assert VectorPointReach.builds == 2  # rebuilt once, for the wave after the crash
+
+
+def test_vectorised_env_rejects_another_num_envs() -> None:
+    with pytest.raises(ValueError, match="vectorised with num_envs=3"):
+        evaluate(GreedyPolicy(), lambda: VectorPointReach(3), episodes=4, num_envs=2, progress=False)

@@ -12,6 +12,11 @@ How it runs:
 * ``num_workers=0`` keeps the environments in this process; ``num_workers > 0`` puts them in worker
   processes (``spawn`` start method, one torch thread each) that step in parallel while the policy stays in
   the main process.
+* A vectorised environment (one whose ``num_envs`` attribute is above 1, such as
+  ``ManiSkillEnv(num_envs=64)`` on ManiSkill3's GPU simulation) is one env whose sub-envs are the slots:
+  ``reset(seed=[s_0, ..., s_{B-1}])`` starts one episode per sub-env with its own seed, ``step`` takes
+  ``[B, A]`` actions and returns per-env rewards, flags and ``info["success"]``. It runs in-process
+  (``num_workers=0``) and sets the wave size to its ``num_envs``.
 * Episodes run in **waves** of ``num_envs``: all slots of a wave reset together and the policy's action
   queue is cleared once with ``policy.reset()``. A slot whose episode ended early keeps feeding its last
   observation (its actions are discarded) until the wave ends, so the policy always sees the same batch
@@ -136,6 +141,7 @@ def _env_info(env: Any) -> dict[str, Any]:
         "task": str(getattr(env, "task", getattr(env, "name", type(env).__name__))),
         "action_dim": int(env.action_dim),
         "max_episode_steps": getattr(env, "max_episode_steps", None),
+        "num_envs": int(getattr(env, "num_envs", 1) or 1),
     }
 
 
@@ -219,6 +225,103 @@ class _LocalPool:
             if env is not None:
                 _close_quietly(env)
         self.envs = [None] * len(self.envs)
+
+
+def _flags(value: Any, n: int, dtype: type) -> np.ndarray:
+    """A per-env array of ``n`` values from a scalar, array or tensor."""
+    if isinstance(value, Tensor):
+        value = value.detach().cpu().numpy()
+    arr = np.asarray(value).reshape(-1)
+    if arr.size == 1:
+        arr = np.repeat(arr, n)
+    if arr.size != n:
+        raise ValueError(f"expected {n} values (one per sub-env), got {arr.size}")
+    return arr.astype(dtype)
+
+
+class _BatchedPool:
+    """One vectorised environment (``env.num_envs > 1``, e.g. ManiSkill3's GPU simulation).
+
+    Slot ``i`` is sub-env ``i``.
+    ``reset`` takes one seed per sub-env (slots without an episode in a short last wave get filler seeds and
+    their results are dropped), ``step`` takes ``[num_envs, A]`` actions (zeros for finished slots) and
+    returns per-env arrays. A failure fails every slot of the command and the env is rebuilt for the next
+    wave.
+    """
+
+    def __init__(self, factory: Callable[[], Any], env: Any) -> None:
+        self.factory = factory
+        self.env: Any = env
+        self.info = _env_info(env)
+        self.num_slots = self.info["num_envs"]
+        self._filler_seed = 0
+
+    def _split(self, obs: Any, where: str) -> list[Observation]:
+        if not isinstance(obs, Observation):
+            raise TypeError(f"{where} returned {type(obs).__name__}, expected a fourierpc.Observation")
+        if obs.batch_size != self.num_slots:
+            raise ValueError(f"{where} returned batch size {obs.batch_size}, expected num_envs={self.num_slots}")
+        obs = obs.to("cpu")
+        return [obs[i] for i in range(self.num_slots)]
+
+    def run(self, cmds: Mapping[int, tuple[str, Any]], budgets: Mapping[int, float | None]) -> dict[int, _Result]:
+        if not cmds:
+            return {}
+        ops = {op for op, _ in cmds.values()}
+        if len(ops) != 1:
+            raise RuntimeError(f"a vectorised env runs one kind of command at a time, got {sorted(ops)}")
+        op = ops.pop()
+        n = self.num_slots
+        t0 = time.perf_counter()
+        try:
+            if self.env is None:
+                try:
+                    self.env = self.factory()
+                except Exception as err:
+                    raise _RebuildError(f"could not rebuild env: {_format_error(err)}") from err
+            env = self.env
+            if op == "reset":
+                seeds = []
+                for s in range(n):
+                    if s in cmds:
+                        seeds.append(int(cmds[s][1]))
+                    else:  # no episode for this sub-env in this wave: any seed, result dropped
+                        self._filler_seed += 1
+                        seeds.append(2**31 - self._filler_seed)
+                parts = self._split(env.reset(seed=seeds), "env.reset")
+                task = str(getattr(env, "task", getattr(env, "name", "")))
+                goal = getattr(env, "goal", "")
+                goals = list(goal) if isinstance(goal, list | tuple) else [str(goal)] * n
+                results: dict[int, Any] = {s: (parts[s], task, str(goals[s])) for s in cmds}
+            else:
+                actions = np.zeros((n, int(self.info["action_dim"])), dtype=np.float32)
+                for s, (_, action) in cmds.items():
+                    actions[s] = action
+                out = env.step(actions)
+                if not isinstance(out, tuple) or len(out) != 5:
+                    raise TypeError("env.step must return (observation, reward, terminated, truncated, info)")
+                obs, reward, terminated, truncated, info = out
+                if not isinstance(info, Mapping) or "success" not in info:
+                    raise KeyError("env.step info has no 'success' key")
+                parts = self._split(obs, "env.step")
+                rew = _flags(reward, n, np.float64)
+                term, trunc = _flags(terminated, n, bool), _flags(truncated, n, bool)
+                success = _flags(info["success"], n, bool)
+                results = {s: (parts[s], float(rew[s]), bool(term[s]), bool(trunc[s]), bool(success[s])) for s in cmds}
+        except Exception as err:  # noqa: BLE001 - recorded as failed episodes
+            message = str(err) if isinstance(err, _RebuildError) else _format_error(err)
+            seconds = time.perf_counter() - t0
+            if self.env is not None:
+                _close_quietly(self.env)
+                self.env = None
+            return {s: (False, message, seconds) for s in cmds}
+        seconds = time.perf_counter() - t0
+        return {s: (True, results[s], seconds) for s in cmds}
+
+    def close(self) -> None:
+        if self.env is not None:
+            _close_quietly(self.env)
+        self.env = None
 
 
 def _worker_main(conn: Connection, factory: Callable[[], Any], num_envs: int) -> None:
@@ -561,12 +664,31 @@ def evaluate(
         return EvalResult(env=name or getattr(factory, "__name__", "env"), env_kwargs=kwargs, seed=seed, episodes=[])
     slots_n = min(len(ids), num_envs if num_envs is not None else max(num_workers, 10))
     workers_n = min(num_workers, slots_n)
-    pool: _LocalPool | _ProcessPool
+    pool: _LocalPool | _ProcessPool | _BatchedPool
     t_start = time.monotonic()
     if workers_n == 0:
         pool = _LocalPool(factory, slots_n)
+        if pool.info["num_envs"] > 1:  # a vectorised env: its sub-envs are the slots
+            env_batch = pool.info["num_envs"]
+            if num_envs is not None and num_envs != env_batch:
+                pool.close()
+                raise ValueError(
+                    f"evaluate: env {pool.info['name']!r} is vectorised with num_envs={env_batch}; pass "
+                    f"num_envs={env_batch} or leave it unset (got {num_envs})"
+                )
+            first = pool.envs[0]
+            pool.envs[0] = None
+            pool.close()
+            pool = _BatchedPool(factory, first)
+            slots_n = env_batch
     else:
         pool = _ProcessPool(factory, slots_n, workers_n, start_method=start_method)
+        if pool.info["num_envs"] > 1:
+            pool.close()
+            raise ValueError(
+                f"evaluate: env {pool.info['name']!r} is vectorised (num_envs={pool.info['num_envs']}) and steps "
+                "its sub-envs itself; run it in-process with num_workers=0"
+            )
     startup = time.monotonic() - t_start
     info = pool.info
     limit = max_steps if max_steps is not None else info.get("max_episode_steps")
@@ -629,7 +751,7 @@ def evaluate(
 
 def _run_wave(
     policy: Any,
-    pool: _LocalPool | _ProcessPool,
+    pool: _LocalPool | _ProcessPool | _BatchedPool,
     wave: list[_Slot],
     limit: int,
     episode_timeout: float | None,

@@ -412,19 +412,34 @@ class ManiSkillEnv:
         return out.to(self.device)
 
     # ----- Env protocol -----
-    def reset(self, seed: int | None = None) -> Observation:
+    def reset(self, seed: int | Sequence[int] | None = None) -> Observation:
         """Start an episode (the same seed gives the same scene and the same downsampling).
 
         Args:
-            seed: Episode seed, or ``None`` for a fresh one.
+            seed: Episode seed, or ``None`` for a fresh one. With ``num_envs > 1``: one seed per sub-env
+                (ManiSkill seeds each sub-env's episode with its own), or one seed from which ManiSkill
+                derives them all.
 
         Returns:
-            The first observation.
+            The first observation (batch ``num_envs``).
+
+        Raises:
+            ValueError: If a list of seeds does not have one seed per sub-env.
         """
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0] % (2**31))
-        self._generator.manual_seed(int(seed))
-        obs, _ = self._env.reset(seed=int(seed))
+        if isinstance(seed, int | np.integer):
+            seeds: int | list[int] = int(seed)
+            first = int(seed)
+        else:
+            seeds = [int(s) for s in seed]
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"ManiSkillEnv.reset: got {len(seeds)} seeds for num_envs={self.num_envs}")
+            first = seeds[0]
+            if self.num_envs == 1:
+                seeds = first
+        self._generator.manual_seed(first)
+        obs, _ = self._env.reset(seed=seeds)
         self._elapsed = 0
         return self._observation(obs)
 
