@@ -96,3 +96,12 @@ def test_scripted_pokecube_expert_succeeds(tmp_path) -> None:
 
     stats = record_scripted_demos("PokeCube-v1", 2, tmp_path / "poke.h5", max_attempts=6)
     assert stats["successes"] == 2 and (tmp_path / "poke.json").is_file()
+
+
+def test_reset_takes_one_seed_per_sub_env(env) -> None:
+    """The vectorised-evaluation path passes a list of seeds (one per sub-env); with one env it is that seed."""
+    a = env.reset(seed=[3])
+    b = env.reset(seed=3)
+    assert torch.equal(a.points, b.points) and torch.equal(a.target, b.target)
+    with pytest.raises(ValueError, match="2 seeds for num_envs=1"):
+        env.reset(seed=[1, 2])
