@@ -203,16 +203,10 @@ class RollBallExpert(ManiSkillExpert):
         return np.concatenate([delta, [gripper]]).astype(np.float32)
 
     def move(self, env: Any, target: np.ndarray, gripper: float, speed: float = 1.0) -> tuple[np.ndarray, float]:
-        """Action towards the world ``target`` (in the root frame, direction kept) and the remaining distance.
+        """[`ManiSkillExpert.move`][fourierpc.sim.experts.ManiSkillExpert.move] in the robot's root frame.
 
-        Args:
-            env: The env.
-            target: World target of the TCP.
-            gripper: ``1`` open, ``-1`` closed.
-            speed: Largest normalised action per axis.
-
-        Returns:
-            ``(action [4], distance)``.
+        The delta is rotated from the world into RollBall's turned root frame and scaled down as a whole
+        (its direction kept) rather than clipped per axis.
         """
         err = np.asarray(target, dtype=np.float64) - self.tcp(env)
         return self._to_action(env, self.gain * err, gripper, speed), float(np.linalg.norm(err))
