@@ -259,3 +259,22 @@ def test_spectrum_cli_sphere(tmp_path):
     )
     labels = [s["label"] for s in json.loads((out / "spectrum.json").read_text())["spectra"]]
     assert labels == ["FF", "no FF"]
+
+
+def test_tasks_are_ordered_by_their_numbers() -> None:
+    from fourierpc.analysis.report import build_report
+
+    def doc(task: str, method: str) -> dict:
+        eps = [{"episode": i, "seed": i, "success": i % 2 == 0, "length": 5, "task": task} for i in range(4)]
+        return {
+            "schema": "fourierpc.rollout/1",
+            "method": method,
+            "checkpoint": f"{method}.ckpt",
+            "env": "precision",
+            "seed": 0,
+            "episodes": eps,
+        }
+
+    docs = [doc(f"clearance {c} mm", m) for c in (16, 4, 8) for m in ("PointPatch", "PointPatch+FF")]
+    report = build_report(docs, n_boot=200, seed=0)
+    assert report.tasks == ["clearance 4 mm", "clearance 8 mm", "clearance 16 mm"]

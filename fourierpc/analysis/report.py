@@ -335,6 +335,11 @@ def _order_methods(methods: Sequence[str], pairs: Mapping[str, str]) -> list[str
     return order
 
 
+def _natural_key(text: str) -> list[Any]:
+    """Sort key that orders numbers by value ("clearance 4 mm" before "clearance 16 mm")."""
+    return [int(part) if i % 2 else part for i, part in enumerate(re.split(r"(\d+)", text))]
+
+
 def build_report(
     docs: Sequence[Mapping[str, Any]],
     n_boot: int = 50_000,
@@ -358,7 +363,7 @@ def build_report(
         raise ValueError("build_report: no rollout results given")
     success, seeds = collect_success(docs, errors=errors)
     methods = list(dict.fromkeys(d["method"] for d in docs if d["method"] in success))
-    tasks = sorted({t for m in success.values() for t in m})
+    tasks = sorted({t for m in success.values() for t in m}, key=_natural_key)
     by_lower = {m.lower(): m for m in methods}
     found: dict[str, str] = {}
     for m in methods:
