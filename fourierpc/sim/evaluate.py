@@ -159,14 +159,19 @@ def _do_reset(env: Any, seed: int) -> tuple[Observation, str, str]:
     return obs, task, str(getattr(env, "goal", ""))
 
 
-def _do_step(env: Any, action: np.ndarray) -> tuple[Observation, float, bool, bool, bool]:
-    out = env.step(action)
+def _step_output(out: Any) -> tuple[Any, Any, Any, Any, Mapping[str, Any]]:
+    """Check the shape of an ``env.step`` result: a 5-tuple whose info has ``success``."""
     if not isinstance(out, tuple) or len(out) != 5:
         raise TypeError("env.step must return (observation, reward, terminated, truncated, info)")
     obs, reward, terminated, truncated, info = out
-    obs = _check_obs(obs, "env.step")
     if not isinstance(info, Mapping) or "success" not in info:
         raise KeyError("env.step info has no 'success' key")
+    return obs, reward, terminated, truncated, info
+
+
+def _do_step(env: Any, action: np.ndarray) -> tuple[Observation, float, bool, bool, bool]:
+    obs, reward, terminated, truncated, info = _step_output(env.step(action))
+    obs = _check_obs(obs, "env.step")
     return obs, float(reward), bool(terminated), bool(truncated), bool(info["success"])
 
 
@@ -297,12 +302,7 @@ class _BatchedPool:
                 actions = np.zeros((n, int(self.info["action_dim"])), dtype=np.float32)
                 for s, (_, action) in cmds.items():
                     actions[s] = action
-                out = env.step(actions)
-                if not isinstance(out, tuple) or len(out) != 5:
-                    raise TypeError("env.step must return (observation, reward, terminated, truncated, info)")
-                obs, reward, terminated, truncated, info = out
-                if not isinstance(info, Mapping) or "success" not in info:
-                    raise KeyError("env.step info has no 'success' key")
+                obs, reward, terminated, truncated, info = _step_output(env.step(actions))
                 parts = self._split(obs, "env.step")
                 rew = _flags(reward, n, np.float64)
                 term, trunc = _flags(terminated, n, bool), _flags(truncated, n, bool)
