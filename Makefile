@@ -5,7 +5,7 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-DEMO_EXTRAS := text
+DEMO_EXTRAS := text,fast
 TEST_EXTRAS := dev,docs,tutorials,text,clip,maniskill,robosuite
 HASH := $(shell cat pyproject.toml .ci/constraints.txt | cksum | cut -d' ' -f1)
 SIMENV := $(VENV)/sim-env.sh

@@ -25,7 +25,9 @@ __all__ = [
     "COMMANDS",
     "LIGHTNING_VERBS",
     "Command",
+    "ConfigError",
     "FourierCLI",
+    "check_lightning_argv",
     "config_chain",
     "config_dir",
     "list_configs",
@@ -185,19 +187,81 @@ def _rewrite_lightning_argv(argv: list[str], add_default: bool = True) -> list[s
     return out
 
 
+class ConfigError(ValueError):
+    """A ``--config`` file or command-line value that cannot be used (printed as one line, exit code 2)."""
+
+
+_COMPONENT_MODULES = (
+    "fourierpc.features",
+    "fourierpc.transforms",
+    "fourierpc.encoders",
+    "fourierpc.goals",
+    "fourierpc.diffusion",
+    "fourierpc.policy",
+    "fourierpc.data",
+    "fourierpc.sim",
+    "fourierpc.callbacks",
+)
+
+
+def _short_class_names() -> list[str]:
+    names = []
+    for mod in _COMPONENT_MODULES:
+        module = importlib.import_module(mod)
+        names += [n for n in getattr(module, "__all__", []) if isinstance(getattr(module, n, None), type)]
+    return sorted(set(names))
+
+
+def check_lightning_argv(argv: Sequence[str]) -> None:
+    """Check what LightningCLI would report unclearly: YAML syntax of ``--config`` files, short class names.
+
+    Args:
+        argv: The rewritten LightningCLI argv (``--config`` values are paths).
+
+    Raises:
+        ConfigError: Naming the file, line and column of a YAML syntax error, or the argument holding an
+            unknown short ``class_path`` (with the closest known names).
+    """
+    import difflib
+
+    import yaml
+
+    i = 0
+    args = list(argv)
+    while i < len(args):
+        arg = args[i]
+        if arg == "--config" and i + 1 < len(args) and os.path.isfile(args[i + 1]):
+            path = args[i + 1]
+            try:
+                yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+            except yaml.YAMLError as err:
+                mark = getattr(err, "problem_mark", None)
+                where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
+                problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+                raise ConfigError(f"{path}: YAML syntax error at {where}: {problem}") from None
+            i += 2
+            continue
+        key, value = None, None
+        if arg.startswith("--") and arg.split("=", 1)[0].endswith(".class_path"):
+            if "=" in arg:
+                key, value = arg.split("=", 1)
+            elif i + 1 < len(args):
+                key, value = arg, args[i + 1]
+        if key and value and "." not in value and not value.startswith(("{", "[")):
+            known = _short_class_names()
+            if value not in known:
+                close = difflib.get_close_matches(value, known, n=3, cutoff=0.5)
+                hint = f"; did you mean {', '.join(close)}?" if close else ""
+                raise ConfigError(
+                    f"{key}: unknown class {value!r}{hint} (short names resolve in {', '.join(_COMPONENT_MODULES)}; "
+                    "otherwise give a full import path)"
+                )
+        i += 1
+
+
 def _import_components() -> None:
     """Import the subpackages whose classes YAML may name by short class name."""
-    for mod in (
-        "fourierpc.features",
-        "fourierpc.transforms",
-        "fourierpc.encoders",
-        "fourierpc.goals",
-        "fourierpc.diffusion",
-        "fourierpc.policy",
-        "fourierpc.data",
-        "fourierpc.sim",
-        "fourierpc.callbacks",
-    ):
+    for mod in _COMPONENT_MODULES:
         importlib.import_module(mod)
 
 
@@ -239,6 +303,7 @@ def FourierCLI(args: Sequence[str] | None = None, run: bool = True, **kwargs: ob
         argv = _rewrite_lightning_argv(argv)
     else:
         argv = _rewrite_lightning_argv(["fit", *argv], add_default=False)[1:]
+    check_lightning_argv(argv)
     options = dict(
         model_class=DiffusionPolicy,
         datamodule_class=BaseDataModule,
@@ -310,6 +375,23 @@ def configs_main(argv: list[str]) -> int:
     return 0
 
 
+def _data_errors() -> tuple[type[BaseException], ...]:
+    """Errors that mean unusable input data or files: printed as one line (rc 1) instead of a traceback."""
+    from fourierpc.data.store import CorruptCacheError
+    from fourierpc.geometry.preprocess import EmptyCloudError
+
+    return (CorruptCacheError, EmptyCloudError, ValueError, KeyError)
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip()
+    if isinstance(err, KeyError):
+        text = text.strip("'\"")
+    text = text or type(err).__name__
+    lines = text.splitlines()
+    return lines[0] if len(lines) == 1 else lines[0] + " (...)"
+
+
 def main(argv: Sequence[str] | None = None) -> int | None:
     """Run the ``fourierpc`` command line.
 
@@ -317,7 +399,9 @@ def main(argv: Sequence[str] | None = None) -> int | None:
         argv: Arguments after the program name; ``sys.argv[1:]`` by default.
 
     Returns:
-        The verb's exit code (``None`` for the LightningCLI verbs).
+        The verb's exit code (``None`` for the LightningCLI verbs). Unusable data or files (a corrupt
+        cache, a frame without points, a file that is no checkpoint) end with one ``error:`` line and
+        exit code 1; set ``FOURIERPC_DEBUG=1`` for the traceback.
     """
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
@@ -329,23 +413,38 @@ def main(argv: Sequence[str] | None = None) -> int | None:
         print(__version__)
         return 0
     verb = args[0]
+    debug = os.environ.get("FOURIERPC_DEBUG", "") not in ("", "0")
     if verb in COMMANDS:
         try:
             code = COMMANDS[verb].load()(args[1:])
         except FileNotFoundError as err:
             print(f"fourierpc {verb}: error: {err}", file=sys.stderr)
             code = 2
+        except _data_errors() as err:
+            if debug:
+                raise
+            print(f"fourierpc {verb}: error: {_one_line(err)}", file=sys.stderr)
+            code = 1
         if argv is None:
             sys.exit(code or 0)
         return code
     if verb in LIGHTNING_VERBS:
+        from lightning.fabric.utilities.exceptions import MisconfigurationException
+
         try:
             FourierCLI(args)
-        except FileNotFoundError as err:
-            print(f"fourierpc {verb}: error: {err}", file=sys.stderr)
+        except (FileNotFoundError, ConfigError, MisconfigurationException) as err:
+            print(f"fourierpc {verb}: error: {_one_line(err)}", file=sys.stderr)
             if argv is None:
                 sys.exit(2)
             return 2
+        except _data_errors() as err:
+            if debug:
+                raise
+            print(f"fourierpc {verb}: error: {_one_line(err)}", file=sys.stderr)
+            if argv is None:
+                sys.exit(1)
+            return 1
         return None
     known = ", ".join([*LIGHTNING_VERBS, *COMMANDS])
     print(f"fourierpc: unknown command {verb!r} (known: {known}); see fourierpc --help", file=sys.stderr)

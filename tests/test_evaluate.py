@@ -320,7 +320,14 @@ def _records() -> list[EpisodeRecord]:
 def test_summary_against_hand_count() -> None:
     s = summarize(_records())
     assert s["episodes"] == 4 and s["successes"] == 3 and s["success_rate"] == 0.75 and s["errors"] == 1
-    assert s["tasks"]["a"] == {"episodes": 3, "successes": 2, "success_rate": 2 / 3, "mean_length": 70 / 3, "errors": 1}
+    assert s["tasks"]["a"] == {
+        "episodes": 3,
+        "successes": 2,
+        "success_rate": 2 / 3,
+        "mean_length": 70 / 3,
+        "errors": 1,
+        "median_metrics": {},
+    }
     assert s["tasks"]["b"]["success_rate"] == 1.0
     assert s["success_mean"] == pytest.approx((2 / 3 + 1.0) / 2)
     table = format_summary_table([EvalResult("e", {}, 0, _records())])
@@ -345,6 +352,7 @@ def test_json_roundtrip_atomic(tmp_path) -> None:
         "goal": "g1",
         "error": "boom",
         "total_reward": 0.0,
+        "metrics": {},
     }
     assert data["summary"]["successes"] == 3
     back = read_results(path)

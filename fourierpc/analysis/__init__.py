@@ -5,6 +5,8 @@
 * [`fourierpc.analysis.stats`][fourierpc.analysis.stats]: the paper's bootstrap (seeds, then episodes per
   checkpoint, best checkpoint per seed; IQM and 95 % bounds over 50,000 simulated experiments).
 * [`fourierpc.analysis.report`][fourierpc.analysis.report]: tables and bar charts from rollout JSON files.
+* [`fourierpc.analysis.tolerance`][fourierpc.analysis.tolerance]: success-at-tolerance curves from the
+  episodes' final distances.
 """
 
 from fourierpc.analysis.report import Report, build_report, load_rollout, write_report
@@ -23,6 +25,7 @@ from fourierpc.analysis.spectrum import (
     write_spectra,
 )
 from fourierpc.analysis.stats import BootstrapResult, aggregate_bootstrap, bootstrap, bootstrap_iqm, significance
+from fourierpc.analysis.tolerance import collect_metric, tolerance_curves, tolerance_figure
 
 __all__ = [
     "BootstrapResult",
@@ -33,6 +36,7 @@ __all__ = [
     "bootstrap",
     "bootstrap_iqm",
     "build_report",
+    "collect_metric",
     "graph_fourier_transform",
     "knn_graph",
     "knn_laplacian",
@@ -44,6 +48,8 @@ __all__ = [
     "significance",
     "spectrum_figure",
     "sphere_sensitivity",
+    "tolerance_curves",
+    "tolerance_figure",
     "write_report",
     "write_spectra",
 ]

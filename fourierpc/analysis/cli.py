@@ -145,13 +145,13 @@ def spectrum_main(argv: list[str]) -> int:
         for c in args.ckpt:
             if not Path(c).is_file():
                 raise FileNotFoundError(f"checkpoint {c} does not exist")
+        policies = [_load_policy(ckpt, args.device) for ckpt in args.ckpt]  # a bad file fails before any data work
         dm = load_datamodule(args.data)
         dm.prepare_data()
         dm.setup("validate")
         history = int(getattr(dm, "history", 1))
         spectra = []
-        for i, ckpt in enumerate(args.ckpt):
-            policy = _load_policy(ckpt, args.device)
+        for i, (ckpt, policy) in enumerate(zip(args.ckpt, policies)):
             loader = dm.val_dataloader()
             if isinstance(loader, (list, tuple)):
                 if not loader:

@@ -221,6 +221,9 @@ class Report:
         pairs: FF variant -> baseline.
         seeds: ``seeds[method][task]`` training-seed labels.
         n_boot: Simulated experiments per cell.
+        metric: The episodes' distance metric (e.g. ``"distance_mm"``), ``None`` when they carry none.
+        distances: ``distances[method][task]``: final distances of the episodes (the metric's values), for
+            the success-at-tolerance curves and the median table.
     """
 
     methods: list[str]
@@ -230,6 +233,8 @@ class Report:
     pairs: dict[str, str]
     seeds: dict[str, dict[str, list[str]]]
     n_boot: int
+    metric: str | None = None
+    distances: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
     def _text(self, method: str, task: str, fmt: str) -> str:
         r = self.cells.get(method, {}).get(task)
@@ -250,12 +255,47 @@ class Report:
         )
 
     def to_markdown(self) -> str:
-        """The table as GitHub Markdown (tasks as rows, methods as columns, like the paper)."""
+        """The table as GitHub Markdown (tasks as rows, methods as columns, like the paper).
+
+        When the episodes carry a distance metric a second table follows: the median final distance with
+        its interquartile range per method and task.
+        """
         lines = ["| Task | " + " | ".join(self.methods) + " |", "|---|" + "---|" * len(self.methods)]
         for task in [*self.tasks, OVERALL]:
             name = f"**{task}**" if task == OVERALL else task
             lines.append(f"| {name} | " + " | ".join(self._text(m, task, "md") for m in self.methods) + " |")
-        return "\n".join(lines) + f"\n\n{self.note}\n"
+        text = "\n".join(lines) + f"\n\n{self.note}\n"
+        if self.metric and self.distances:
+            rows = [
+                f"\n| Task | {' | '.join(self.methods)} |",
+                "|---|" + "---|" * len(self.methods),
+            ]
+            for task in self.tasks:
+                cells = []
+                for m in self.methods:
+                    v = self.distances.get(m, {}).get(task)
+                    if v is None or not len(v):
+                        cells.append("-")
+                        continue
+                    q1, med, q3 = np.percentile(v, [25, 50, 75])
+                    cells.append(f"{med:.1f} [{q1:.1f}, {q3:.1f}]")
+                rows.append(f"| {task} | " + " | ".join(cells) + " |")
+            text += "\n".join(rows) + f"\n\nMedian final {self.metric} [interquartile range] over all episodes.\n"
+        return text
+
+    def tolerance_figure(self) -> Any:
+        """Success-at-tolerance curves (fraction of episodes within ``d`` mm), FF variants dashed.
+
+        Returns:
+            A plotly figure, or ``None`` when the episodes carry no distance metric.
+        """
+        if not self.metric or not self.distances:
+            return None
+        from fourierpc.analysis.tolerance import DEFAULT_THRESHOLDS_MM, tolerance_curves, tolerance_figure
+
+        curves = tolerance_curves(self.distances, DEFAULT_THRESHOLDS_MM)
+        ordered = {m: curves[m] for m in self.methods if m in curves}
+        return tolerance_figure(ordered, DEFAULT_THRESHOLDS_MM, pairs=self.pairs, metric=self.metric)
 
     def to_html_table(self) -> str:
         """The table as an HTML ``<table>``."""
@@ -322,6 +362,10 @@ class Report:
                 for m, tasks in self.cells.items()
             },
             "seeds": self.seeds,
+            "metric": self.metric,
+            "distances": {
+                m: {t: [float(x) for x in v] for t, v in tasks.items()} for m, tasks in self.distances.items()
+            },
         }
 
 
@@ -389,6 +433,9 @@ def build_report(
             s = significance(cells[ff][t], cells[base][t])
             bold[ff][t] = bold[ff].get(t, False) or s == 1
             bold[base][t] = bold[base].get(t, False) or s == -1
+    from fourierpc.analysis.tolerance import collect_metric, distance_metric
+
+    metric = distance_metric(docs)
     return Report(
         methods=_order_methods(methods, found),
         tasks=tasks,
@@ -397,6 +444,8 @@ def build_report(
         pairs=found,
         seeds=seeds,
         n_boot=n_boot,
+        metric=metric,
+        distances=collect_metric(docs, metric) if metric else {},
     )
 
 
@@ -411,6 +460,7 @@ table.fourierpc-report th, table.fourierpc-report td {{ border: 1px solid #ccc; 
 {table}
 <p>{note}</p>
 {chart}
+{tolerance}
 </body></html>
 """
 
@@ -420,6 +470,9 @@ def write_report(
 ) -> dict[str, Path]:
     """Write ``NAME.md``, ``NAME.html`` (table and chart), ``NAME_chart.html`` and ``NAME.json`` atomically.
 
+    When the episodes carry a distance metric, ``NAME_tolerance.html`` (the success-at-tolerance curves) is
+    written too and the curves are part of ``NAME.html``.
+
     Args:
         report: The report.
         out_dir: Output folder (created if missing).
@@ -427,17 +480,26 @@ def write_report(
         include_plotlyjs: ``True`` embeds plotly.js (works offline); ``"cdn"`` links it.
 
     Returns:
-        Paths by kind (``"markdown"``, ``"html"``, ``"chart"``, ``"json"``).
+        Paths by kind (``"markdown"``, ``"html"``, ``"chart"``, ``"json"`` and, with distances,
+        ``"tolerance"``).
     """
     out_dir = Path(out_dir)
     fig = report.figure()
+    tol = report.tolerance_figure()
     page = _HTML_PAGE.format(
         title=html.escape(name),
         table=report.to_html_table(),
         note=html.escape(report.note),
         chart=fig.to_html(full_html=False, include_plotlyjs=include_plotlyjs),
+        tolerance="" if tol is None else tol.to_html(full_html=False, include_plotlyjs=False),
     )
+    extra = {}
+    if tol is not None:
+        extra["tolerance"] = atomic_write(
+            out_dir / f"{name}_tolerance.html", tol.to_html(include_plotlyjs=include_plotlyjs)
+        )
     return {
+        **extra,
         "markdown": atomic_write(out_dir / f"{name}.md", report.to_markdown()),
         "html": atomic_write(out_dir / f"{name}.html", page),
         "chart": atomic_write(out_dir / f"{name}_chart.html", fig.to_html(include_plotlyjs=include_plotlyjs)),

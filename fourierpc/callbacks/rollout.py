@@ -229,6 +229,27 @@ class RolloutCallback(Callback):
 
     # ------------------------------------------------------------------------------------------ hooks
 
+    def setup(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
+        """Match envs to the data: a spec named like the datamodule's ``env_name`` gets its ``eval_env_kwargs()``.
+
+        So ``envs: [precision]`` evaluates at the clearance, voxel size, step limit and observation keys
+        (e.g. the oracle's ``observe_target``) the demonstrations were made with; keyword arguments written in
+        the spec itself win.
+        """
+        dm = getattr(trainer, "datamodule", None)
+        env_name = getattr(dm, "env_name", None)
+        kwargs_of = getattr(dm, "eval_env_kwargs", None)
+        if not env_name or not callable(kwargs_of):
+            return
+        for i, spec in enumerate(self.envs):
+            if isinstance(spec, str) and spec == env_name:
+                self.envs[i] = {"name": spec, **kwargs_of()}
+            elif isinstance(spec, dict) and spec.get("name") == env_name:
+                self.envs[i] = {"name": env_name, **kwargs_of(), **spec}
+            else:
+                continue
+            self._specs[i] = resolve_env_spec(self.envs[i])
+
     def on_train_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Evaluate after every ``every_n_epochs``-th epoch and log the metrics."""
         if trainer.sanity_checking or self.every_n_epochs == 0:

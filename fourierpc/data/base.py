@@ -372,6 +372,8 @@ class BaseDataModule(pl.LightningDataModule):
             raise CorruptCacheError(f"{err} (call prepare_data() to build it)") from err
         for name, value in self._dims.items():
             stored = int(getattr(cache, name))
+            if value == 0 and name in ("proprio_dim", "target_dim"):
+                continue  # the cache holds a vector the model is told not to read
             if stored != value:
                 raise ValueError(
                     f"{type(self).__name__}: {name}={value} but the cache at {self.cache_dir} has {stored}"
@@ -495,8 +497,33 @@ class BaseDataModule(pl.LightningDataModule):
             return []
         return self._loader(self.val_dataset, shuffle=False)
 
+    def augmentation_seed(self, epoch: int, batch: int) -> int:
+        """Seed of the training augmentation's random draws for one batch.
+
+        A function of the run's seed (``seed_everything``, else ``split_seed``), the epoch, the batch's index
+        within the epoch and the DDP rank only, so a run resumed from any checkpoint draws exactly the
+        augmentation noise an uninterrupted run draws, and the augmentation never consumes (or depends on)
+        the global RNG that the training step's diffusion noise comes from.
+
+        Args:
+            epoch: Training epoch.
+            batch: Index of the batch within the epoch (counting from 1).
+
+        Returns:
+            A 63-bit seed.
+        """
+        base = int(os.environ.get("PL_GLOBAL_SEED", self.split_seed))
+        rank = int(getattr(self.trainer, "global_rank", 0) or 0) if self.trainer is not None else 0
+        text = f"fourierpc-augment:{base}:{epoch}:{batch}:{rank}".encode()
+        return (zlib.crc32(text) << 31) ^ zlib.adler32(text)
+
     def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
-        """Apply ``train_transform`` to the batch's observation on the device, while training only."""
+        """Apply ``train_transform`` to the batch's observation on the device, while training only.
+
+        The transform runs under a forked RNG seeded with
+        [`augmentation_seed`][fourierpc.data.base.BaseDataModule.augmentation_seed] (the global RNG state is
+        restored afterwards), so augmented runs resume exactly.
+        """
         trainer = self.trainer
         epoch = getattr(trainer, "current_epoch", None)
         if trainer is not None and trainer.training and isinstance(epoch, int):
@@ -510,7 +537,11 @@ class BaseDataModule(pl.LightningDataModule):
             and isinstance(batch, dict)
             and isinstance(batch.get("obs"), Observation)
         ):
-            batch = {**batch, "obs": self.train_transform(batch["obs"])}
+            # manual_seed seeds every CUDA device: fork them all so that none keeps the augmentation's state.
+            cuda = list(range(torch.cuda.device_count())) if torch.cuda.is_initialized() else []
+            with torch.random.fork_rng(devices=cuda):
+                torch.manual_seed(self.augmentation_seed(self._progress["epoch"], self._progress["batches"]))
+                batch = {**batch, "obs": self.train_transform(batch["obs"])}
         return batch
 
     def __repr__(self) -> str:

@@ -19,6 +19,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from torch import nn
 
 from fourierpc.data.base import BaseDataModule
@@ -34,8 +35,10 @@ from fourierpc.sim.precision import (
 
 __all__ = ["PrecisionDataModule", "default_cache_root", "demo_seeds"]
 
-CACHE_VERSION = 1
-"""Bumped when the way demonstrations are generated changes (invalidates old caches)."""
+CACHE_VERSION = 2
+"""Bumped when the way demonstrations are generated changes (invalidates old caches).
+
+Version 2 stores the goal slot's pose as each frame's ``target`` (read only by ``observe_target`` runs)."""
 
 EVAL_SEED_LIMIT = 100_000
 """Demonstration seeds start at this value, so evaluation seeds below it never replay a demonstration."""
@@ -86,6 +89,9 @@ class PrecisionDataModule(BaseDataModule):
         image_size: Depth camera resolution (square).
         max_episode_steps: Episode step limit (also used by evaluation).
         env_overrides: Other [`PrecisionConfig`][fourierpc.sim.precision.PrecisionConfig] fields.
+        observe_target: Give the policy the goal slot's true pose ``[x, y, yaw]`` as ``obs.target``
+            (``target_dim = 3``) in training and evaluation: the privileged-state oracle of
+            ``precision_oracle.yaml``. The cache is shared with ordinary runs.
         cache_dir: Cache folder; ``None`` picks ``<cache root>/precision-<hash of the stamp>`` (see
             ``default_cache_root``).
         horizon: Action chunk length ``H``.
@@ -120,6 +126,7 @@ class PrecisionDataModule(BaseDataModule):
         image_size: int = 80,
         max_episode_steps: int = 80,
         env_overrides: dict[str, Any] | None = None,
+        observe_target: bool = False,
         cache_dir: str | None = None,
         horizon: int = 10,
         history: int = 1,
@@ -146,6 +153,7 @@ class PrecisionDataModule(BaseDataModule):
                 "voxel_size": voxel_size,
                 "image_size": image_size,
                 "max_episode_steps": max_episode_steps,
+                "observe_target": bool(observe_target),
             },
         )
         self.expert = PrecisionExpert(noise=noise)
@@ -171,15 +179,17 @@ class PrecisionDataModule(BaseDataModule):
         )
         self.action_dim = PrecisionEnv.action_dim
         self.proprio_dim = PrecisionEnv.proprio_dim
-        self.target_dim = 0
+        self.target_dim = 3 if observe_target else 0
 
     def cache_params(self) -> dict[str, Any]:
         """The stamp: source, version, env config, preprocessing, expert, number of demos and seed."""
+        env = self.env_config.to_dict()
+        env.pop("observe_target", None)  # what the policy reads, not what the cache holds
         return normalize_params(
             {
                 "source": "precision",
                 "version": CACHE_VERSION,
-                "env": self.env_config.to_dict(),
+                "env": env,
                 "preprocessing": make_preprocessor(self.env_config).params(),
                 "expert": asdict(self.expert),
                 "num_demos": self.num_demos,
@@ -224,11 +234,14 @@ class PrecisionDataModule(BaseDataModule):
                             f"PrecisionDataModule: the expert failed {failures} times for {i + 1} demos "
                             f"(clearance={self.env_config.clearance}); check the configuration"
                         )
+                assert env.scene is not None
+                target = np.repeat(env.scene.goal_target()[None], len(ep.actions), axis=0)
                 writer.add(
                     Episode(
                         points=ep.points,
                         actions=ep.actions,
                         proprio=ep.proprio,
+                        target=target,
                         goal=ep.goal,
                         task=PrecisionEnv.task,
                         meta={**ep.meta, "goal_index": goal_index},
@@ -239,6 +252,13 @@ class PrecisionDataModule(BaseDataModule):
         finally:
             bar.close()
             env.close()
+
+    def state_dict(self) -> dict[str, Any]:
+        """Training progress (see ``BaseDataModule``) plus ``eval_env``: the env spec that matches the data.
+
+        Checkpoints thereby say which env evaluates them (``{"name": "precision", **eval_env_kwargs()}``).
+        """
+        return {**super().state_dict(), "eval_env": {"name": self.env_name, **self.eval_env_kwargs()}}
 
     def eval_env_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of ``make_env(self.env_name, **kwargs)`` for the env matching this data.

@@ -23,6 +23,7 @@ from fourierpc.encoders.dp3 import DP3
 from fourierpc.encoders.point_transformer import PointTransformer
 from fourierpc.encoders.image import PointMap, RGB
 from fourierpc.encoders.multimodal import MultiModal
+from fourierpc.encoders.blind import NoObservation
 
 # isort: on
 
@@ -31,6 +32,7 @@ __all__ = [
     "PCM",
     "RGB",
     "MultiModal",
+    "NoObservation",
     "PointMap",
     "PointPatch",
     "PointPatchAttn",

@@ -108,11 +108,22 @@ def load(
         try:
             ckpt = torch.load(where, map_location=map_location, weights_only=weights_only)
         except pickle.UnpicklingError as err:
+            first = (str(err).splitlines() or [""])[0]
+            if weights_only and "weights_only" in str(err):
+                raise ValueError(
+                    f"fourierpc.policy.load: {where!r} holds pickled Python objects that weights_only=True refuses "
+                    f"({first}). This happens when DiffusionPolicy was built in Python from module "
+                    "objects instead of class_path config; if you trust the file, pass weights_only=False."
+                ) from err
+            raise ValueError(f"fourierpc.policy.load: {where!r} is not a checkpoint file ({first})") from err
+        except (RuntimeError, EOFError, KeyError, OSError, ValueError, AttributeError, TypeError) as err:
+            first = (str(err).splitlines() or [type(err).__name__])[0]
             raise ValueError(
-                f"fourierpc.policy.load: {where!r} holds pickled Python objects that weights_only=True refuses "
-                f"({str(err).splitlines()[0]}). This happens when DiffusionPolicy was built in Python from module "
-                "objects instead of class_path config; if you trust the file, pass weights_only=False."
+                f"fourierpc.policy.load: {where!r} is not a checkpoint file (torch.load failed: "
+                f"{type(err).__name__}: {first})"
             ) from err
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"fourierpc.policy.load: {where} is not a Lightning checkpoint (holds {type(ckpt).__name__})")
     for key in ("hyper_parameters", "state_dict"):
         if key not in ckpt:
             raise ValueError(f"fourierpc.policy.load: {where} is not a Lightning checkpoint (no {key!r} key)")

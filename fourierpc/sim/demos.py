@@ -10,7 +10,9 @@ The built-in source is ``precision``::
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+from typing import Any
 
 from fourierpc.cli import Command
 
@@ -22,6 +24,25 @@ DEMO_SOURCES: dict[str, Command] = {
     "robosuite": Command("fourierpc.sim.robosuite:robosuite_demos_main", "robosuite experts in robomimic layout."),
 }
 """Demonstration sources by name; a simulator adapter adds one line here."""
+
+
+def _number(kind: type, low: float, high: float | None = None, low_open: bool = False) -> Any:
+    """An argparse type: a finite ``kind`` number in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        too_low = value <= low if low_open else value < low
+        if not math.isfinite(value) or too_low or (high is not None and value > high):
+            span = f"{'(' if low_open else '['}{low:g}, {'inf)' if high is None else f'{high:g}]'}"
+            raise argparse.ArgumentTypeError(f"must be in {span}, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__
+    return parse
 
 
 def _usage() -> str:
@@ -69,13 +90,23 @@ def precision_demos(argv: list[str]) -> int:
         description="Run the scripted expert of the built-in precision task and write its episodes into the "
         "episode cache (skipped when a cache with the same parameters exists).",
     )
-    parser.add_argument("--num", type=int, default=150, help="number of demonstrations (default 150)")
+    parser.add_argument("--num", type=_number(int, 1), default=150, help="number of demonstrations (default 150)")
     parser.add_argument("--out", default=None, help="cache folder (default: the user cache folder)")
-    parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
-    parser.add_argument("--clearance", type=float, default=0.004, help="slot clearance in metres (default 0.004)")
-    parser.add_argument("--num-slots", type=int, default=3, help="slots in the fixture (default 3)")
-    parser.add_argument("--noise", type=float, default=1.0, help="expert noise scale (default 1)")
-    parser.add_argument("--voxel-size", type=float, default=0.005, help="voxel size in metres (default 0.005)")
+    parser.add_argument("--seed", type=_number(int, 0), default=0, help="dataset seed (default 0)")
+    parser.add_argument(
+        "--clearance",
+        type=_number(float, 0.0, 0.05, low_open=True),
+        default=0.004,
+        help="slot clearance in metres, in (0, 0.05] (default 0.004)",
+    )
+    parser.add_argument("--num-slots", type=_number(int, 1, 6), default=3, help="slots in the fixture (default 3)")
+    parser.add_argument("--noise", type=_number(float, 0.0), default=1.0, help="expert noise scale (default 1)")
+    parser.add_argument(
+        "--voxel-size",
+        type=_number(float, 0.0, low_open=True),
+        default=0.005,
+        help="voxel size in metres (default 0.005)",
+    )
     parser.add_argument("--force", action="store_true", help="rebuild even if a matching cache exists")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)

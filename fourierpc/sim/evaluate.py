@@ -41,7 +41,7 @@ import os
 import time
 import traceback
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
@@ -169,10 +169,32 @@ def _step_output(out: Any) -> tuple[Any, Any, Any, Any, Mapping[str, Any]]:
     return obs, reward, terminated, truncated, info
 
 
-def _do_step(env: Any, action: np.ndarray) -> tuple[Observation, float, bool, bool, bool]:
+def _metrics(info: Mapping[str, Any], n: int | None = None) -> list[dict[str, float]]:
+    """The continuous per-episode metrics of an ``env.step`` info (``info["metrics"]``), one dict per env.
+
+    ``info["metrics"]`` is optional: a mapping of names to numbers (one env) or to ``n`` values (a
+    vectorised env). Values that are not finite numbers are dropped.
+    """
+    raw = info.get("metrics")
+    count = 1 if n is None else n
+    out: list[dict[str, float]] = [{} for _ in range(count)]
+    if not isinstance(raw, Mapping):
+        return out
+    for key, value in raw.items():
+        try:
+            vals = _flags(value, count, np.float64)
+        except (TypeError, ValueError):
+            continue
+        for i, v in enumerate(vals):
+            if math.isfinite(float(v)):
+                out[i][str(key)] = float(v)
+    return out
+
+
+def _do_step(env: Any, action: np.ndarray) -> tuple[Observation, float, bool, bool, bool, dict[str, float]]:
     obs, reward, terminated, truncated, info = _step_output(env.step(action))
     obs = _check_obs(obs, "env.step")
-    return obs, float(reward), bool(terminated), bool(truncated), bool(info["success"])
+    return obs, float(reward), bool(terminated), bool(truncated), bool(info["success"]), _metrics(info)[0]
 
 
 def _close_quietly(env: Any) -> None:
@@ -307,7 +329,11 @@ class _BatchedPool:
                 rew = _flags(reward, n, np.float64)
                 term, trunc = _flags(terminated, n, bool), _flags(truncated, n, bool)
                 success = _flags(info["success"], n, bool)
-                results = {s: (parts[s], float(rew[s]), bool(term[s]), bool(trunc[s]), bool(success[s])) for s in cmds}
+                metrics = _metrics(info, n)
+                results = {
+                    s: (parts[s], float(rew[s]), bool(term[s]), bool(trunc[s]), bool(success[s]), metrics[s])
+                    for s in cmds
+                }
         except Exception as err:  # noqa: BLE001 - recorded as failed episodes
             message = str(err) if isinstance(err, _RebuildError) else _format_error(err)
             seconds = time.perf_counter() - t0
@@ -357,8 +383,8 @@ def _worker_main(conn: Connection, factory: Callable[[], Any], num_envs: int) ->
                         obs, task, goal = _do_reset(envs[local], arg)
                         results.append((local, True, (_obs_to_numpy(obs), task, goal), time.perf_counter() - t0))
                     else:
-                        obs, reward, term, trunc, success = _do_step(envs[local], arg)
-                        payload = (_obs_to_numpy(obs), reward, term, trunc, success)
+                        obs, reward, term, trunc, success, metrics = _do_step(envs[local], arg)
+                        payload = (_obs_to_numpy(obs), reward, term, trunc, success, metrics)
                         results.append((local, True, payload, time.perf_counter() - t0))
                 except Exception as err:  # noqa: BLE001 - recorded as a failed episode
                     text = str(err) if isinstance(err, _RebuildError) else _format_error(err)
@@ -554,6 +580,7 @@ class _Slot:
     error: str | None = None
     done: bool = False
     env_time: float = 0.0
+    metrics: dict[str, float] = field(default_factory=dict)
 
     def record(self) -> EpisodeRecord:
         return EpisodeRecord(
@@ -565,6 +592,7 @@ class _Slot:
             goal=self.goal,
             error=self.error,
             total_reward=self.total_reward,
+            metrics=dict(self.metrics),
         )
 
 
@@ -803,7 +831,9 @@ def _run_wave(
         if op == "reset":
             obs, slot.task, slot.goal = payload
         else:
-            obs, reward, terminated, truncated, success = payload
+            obs, reward, terminated, truncated, success, metrics = payload
+            if metrics:
+                slot.metrics = metrics
             slot.length += 1
             slot.total_reward += reward
             slot.success = slot.success or success

@@ -443,6 +443,26 @@ class ManiSkillEnv:
         self._elapsed = 0
         return self._observation(obs)
 
+    def object_goal_distance(self) -> np.ndarray | None:
+        """Horizontal distance (mm) of the task's object to its goal region, per sub-env.
+
+        The object is the task's ``obj``, ``cube`` or ``ball`` actor (PushCube, PullCube, PokeCube,
+        RollBall) and the goal its ``goal_region``; tasks without both give ``None``.
+
+        Returns:
+            ``[num_envs]`` float64 millimetres, or ``None``.
+        """
+        task = self._unwrapped
+        goal = getattr(task, "goal_region", None)
+        obj = next((getattr(task, n) for n in ("obj", "cube", "ball") if getattr(task, n, None) is not None), None)
+        if goal is None or obj is None:
+            return None
+        try:
+            d = _as_tensor(obj.pose.p)[..., :2] - _as_tensor(goal.pose.p)[..., :2]
+        except AttributeError:
+            return None
+        return (1000.0 * d.double().norm(dim=-1)).reshape(-1).cpu().numpy()
+
     def step(self, action: np.ndarray) -> tuple[Observation, Any, Any, Any, dict[str, Any]]:
         """Apply an action (``[A]``, or ``[num_envs, A]`` with several envs).
 
@@ -451,7 +471,8 @@ class ManiSkillEnv:
 
         Returns:
             ``(observation, reward, terminated, truncated, info)``; with one env the reward is a float and
-            the flags are bools, with several they are arrays. ``info["success"]`` is always set.
+            the flags are bools, with several they are arrays. ``info["success"]`` is always set, and
+            ``info["metrics"]["object_goal_distance_mm"]`` for tasks with an object and a goal region.
         """
         act = torch.as_tensor(np.asarray(action, dtype=np.float32))
         if act.shape[-1] != self.action_dim:
@@ -461,6 +482,9 @@ class ManiSkillEnv:
         self._elapsed += 1
         success = info.get("success", torch.zeros(self.num_envs, dtype=torch.bool))
         out_info = {k: v for k, v in info.items()}
+        dist = self.object_goal_distance()
+        if dist is not None:
+            out_info["metrics"] = {"object_goal_distance_mm": float(dist[0]) if self.num_envs == 1 else dist}
         if self.num_envs == 1:
             out_info["success"] = bool(_as_tensor(success).reshape(-1)[0])
             rew = float(_as_tensor(reward).reshape(-1)[0])

@@ -71,6 +71,9 @@ class EpisodeRecord:
         error: ``None``, or why the episode failed outside the policy's control (simulator exception,
             crashed worker, time limit).
         total_reward: Sum of the rewards of the episode.
+        metrics: Continuous measures of the episode's last step that the env reports in
+            ``info["metrics"]`` (e.g. the precision task's ``distance_mm`` and ``yaw_error_deg``, a ManiSkill
+            task's ``object_goal_distance_mm``); empty when the env reports none.
     """
 
     episode: int
@@ -81,6 +84,7 @@ class EpisodeRecord:
     goal: str
     error: str | None = None
     total_reward: float = 0.0
+    metrics: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (the keys of the ``episodes`` entries)."""
@@ -115,6 +119,11 @@ class EpisodeRecord:
         if data["error"] is not None and not isinstance(data["error"], str):
             raise ValueError(f"{where}: 'error' must be a string or null, got {data['error']!r}")
         reward = data.get("total_reward")
+        metrics = data.get("metrics") or {}
+        if not isinstance(metrics, Mapping) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in metrics.values()
+        ):
+            raise ValueError(f"{where}: 'metrics' must map names to numbers, got {metrics!r}")
         return EpisodeRecord(
             episode=int(data.get("episode", -1)),
             seed=int(data["seed"]),
@@ -124,18 +133,26 @@ class EpisodeRecord:
             goal=str(data["goal"]),
             error=data["error"],
             total_reward=float("nan") if reward is None else float(reward),
+            metrics={str(k): float(v) for k, v in metrics.items()},
         )
 
 
 def _task_stats(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     n = len(records)
     successes = sum(r.success for r in records)
+    names = sorted({k for r in records for k in r.metrics})
+    medians = {}
+    for name in names:
+        vals = [r.metrics[name] for r in records if name in r.metrics and r.error is None]
+        if vals:
+            medians[name] = float(np.median(vals))
     return {
         "episodes": n,
         "successes": int(successes),
         "success_rate": successes / n if n else 0.0,
         "mean_length": float(np.mean([r.length for r in records])) if n else 0.0,
         "errors": sum(r.error is not None for r in records),
+        "median_metrics": medians,
     }
 
 
@@ -149,7 +166,8 @@ def summarize(records: Iterable[EpisodeRecord]) -> dict[str, Any]:
         ``{"episodes", "successes", "success_rate", "mean_length", "errors", "success_mean", "tasks"}``;
         ``success_rate`` is over all episodes, ``success_mean`` is the mean of the per-task success rates
         (they differ when tasks have different episode counts), ``tasks`` maps each task to its own
-        ``episodes``, ``successes``, ``success_rate``, ``mean_length`` and ``errors``.
+        ``episodes``, ``successes``, ``success_rate``, ``mean_length``, ``errors`` and ``median_metrics``
+        (the median over episodes without an error of each ``EpisodeRecord.metrics`` entry).
     """
     records = list(records)
     by_task: dict[str, list[EpisodeRecord]] = {}
@@ -346,13 +364,22 @@ def format_summary_table(results: Sequence[EvalResult] | Mapping[str, Mapping[st
             task         episodes  success  rate   mean len  errors
             precision          10        7  0.700      41.3       0
             mean (tasks)       10        7  0.700      41.3       0
+
+        Envs that report continuous metrics (``EpisodeRecord.metrics``) get one ``median <name>`` column
+        each (e.g. ``median distance_mm``, ``median yaw_error_deg`` for the precision task).
     """
     if isinstance(results, Mapping):
         tasks = dict(results)
     else:
         records = [r for res in results for r in res.episodes]
         tasks = summarize(records)["tasks"]
-    header = ("task", "episodes", "success", "rate", "mean len", "errors")
+    metric_names = sorted({m for t in tasks.values() for m in t.get("median_metrics", {})})
+    header = ("task", "episodes", "success", "rate", "mean len", "errors", *(f"median {m}" for m in metric_names))
+
+    def medians(t: Mapping[str, Any]) -> tuple[str, ...]:
+        got = t.get("median_metrics", {})
+        return tuple(f"{got[m]:.1f}" if m in got else "-" for m in metric_names)
+
     rows = [
         (
             name,
@@ -361,6 +388,7 @@ def format_summary_table(results: Sequence[EvalResult] | Mapping[str, Mapping[st
             f"{t['success_rate']:.3f}",
             f"{t['mean_length']:.1f}",
             str(t["errors"]),
+            *medians(t),
         )
         for name, t in tasks.items()
     ]
@@ -374,6 +402,7 @@ def format_summary_table(results: Sequence[EvalResult] | Mapping[str, Mapping[st
                 f"{np.mean([t['success_rate'] for t in vals]):.3f}",
                 f"{np.mean([t['mean_length'] for t in vals]):.1f}",
                 str(sum(t["errors"] for t in vals)),
+                *("" for _ in metric_names),
             )
         )
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]

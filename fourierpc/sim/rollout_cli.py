@@ -147,11 +147,8 @@ def _load_policy(ckpt: str, device: str, weights_only: bool) -> tuple[Any, str |
 
     from fourierpc.policy import load
 
-    try:
-        data = torch.load(ckpt, map_location=device, weights_only=weights_only)
-    except Exception:  # noqa: BLE001 - let load() raise its own, clearer error
-        return load(ckpt, map_location=device, weights_only=weights_only), None
-    policy = load(data, map_location=device)
+    policy = load(ckpt, map_location=device, weights_only=weights_only)  # raises ValueError on a bad file
+    data = torch.load(ckpt, map_location="cpu", weights_only=weights_only)
     hp = data.get("hyper_parameters", {}) if isinstance(data, Mapping) else {}
     return policy, method_label(hp.get("encoder"))
 

@@ -50,8 +50,22 @@ def write_cache(path: str | os.PathLike[str], params: dict[str, Any] | None = No
     return Path(path)
 
 
-def fit_config(root: Path, max_steps: int = 20, every: int = 4, extra_callbacks: list[dict] | None = None) -> Path:
-    """A tiny ``fourierpc fit`` config (JSON is YAML) training on ``root/cache`` into ``root/run``."""
+SHIPPED_TRANSFORM = {"class_path": "fourierpc.transforms.VariableJitter", "init_args": {"sigma_max": 0.001}}
+"""The training augmentation of the shipped ``precision.yaml``."""
+
+
+def fit_config(
+    root: Path,
+    max_steps: int = 20,
+    every: int = 4,
+    extra_callbacks: list[dict] | None = None,
+    transform: dict | None = SHIPPED_TRANSFORM,
+    num_workers: int = 0,
+) -> Path:
+    """A tiny ``fourierpc fit`` config (JSON is YAML) training on ``root/cache`` into ``root/run``.
+
+    ``transform`` is the datamodule's ``train_transform`` (default: the shipped config's VariableJitter).
+    """
     ckpt = root / "run" / "checkpoints"
     callbacks = [
         {
@@ -106,8 +120,9 @@ def fit_config(root: Path, max_steps: int = 20, every: int = 4, extra_callbacks:
                 "cache_dir": str(root / "cache"),
                 "horizon": 4,
                 "batch_size": 4,
-                "num_workers": 0,
+                "num_workers": num_workers,
                 "val_fraction": 0.2,
+                "train_transform": transform,
             },
         },
     }

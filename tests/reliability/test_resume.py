@@ -14,6 +14,7 @@ import torch
 
 from fourierpc.data.base import BaseDataModule, EpochSampler
 from reliability._helpers import (
+    SHIPPED_TRANSFORM,
     StallAtStep,
     fit_command,
     fit_config,
@@ -31,11 +32,26 @@ STALL = 14  # killed during epoch 1 (10 batches per epoch); the newest periodic 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An uninterrupted run."""
+    """An uninterrupted run (with the shipped augmentation)."""
     root = tmp_path_factory.mktemp("uninterrupted")
     write_cache(root / "cache")
     run_fit(fit_config(root, MAX_STEPS, EVERY))
     return root
+
+
+_REFERENCES: dict[tuple[bool, int], Path] = {}
+
+
+def _reference_for(factory: pytest.TempPathFactory, augment: bool, workers: int) -> Path:
+    key = (augment, workers)
+    if key not in _REFERENCES:
+        root = factory.mktemp(f"uninterrupted_aug{int(augment)}_w{workers}")
+        write_cache(root / "cache")
+        run_fit(
+            fit_config(root, MAX_STEPS, EVERY, transform=SHIPPED_TRANSFORM if augment else None, num_workers=workers)
+        )
+        _REFERENCES[key] = root
+    return _REFERENCES[key]
 
 
 def _losses(root: Path) -> dict[int, float]:
@@ -80,8 +96,8 @@ def _stall(root: Path) -> list[dict]:
     ]
 
 
-def _resume_and_compare(root: Path, reference: Path, resumed_from: int) -> None:
-    run_fit(fit_config(root, MAX_STEPS, EVERY), "--ckpt_path", "last")
+def _resume_and_compare(root: Path, reference: Path, resumed_from: int, **config: object) -> None:
+    run_fit(fit_config(root, MAX_STEPS, EVERY, **config), "--ckpt_path", "last")  # type: ignore[arg-type]
     ref_losses, losses = _losses(reference), _losses(root)
     assert sorted(ref_losses) == list(range(MAX_STEPS))
     resumed = {s: v for s, v in losses.items() if s >= resumed_from}
@@ -102,6 +118,46 @@ def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path: Path, ref
     assert torch.load(ckpts / "last.ckpt", weights_only=True)["global_step"] == 12
     assert not (ckpts / "preempted.ckpt").exists()  # SIGKILL cannot be caught: only periodic checkpoints exist
     _resume_and_compare(tmp_path, reference, resumed_from=12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("augment", "workers"), [(False, 0), (True, 2)])
+def test_sigkill_resume_is_exact_with_and_without_augmentation_and_workers(
+    tmp_path: Path, tmp_path_factory: pytest.TempPathFactory, augment: bool, workers: int
+) -> None:
+    """The issue's scenario: killed right after a periodic checkpoint, resumed with ``--ckpt_path last``."""
+    reference = _reference_for(tmp_path_factory, augment, workers)
+    config = dict(transform=SHIPPED_TRANSFORM if augment else None, num_workers=workers)
+    write_cache(tmp_path / "cache")
+    cfg = fit_config(tmp_path, MAX_STEPS, EVERY, extra_callbacks=_stall(tmp_path), **config)  # type: ignore[arg-type]
+    proc = subprocess.Popen(fit_command(cfg), env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    wait_for(tmp_path / "stalled", proc)
+    assert kill(proc, signal.SIGKILL) == -signal.SIGKILL
+    _resume_and_compare(tmp_path, reference, resumed_from=12, **config)
+
+
+def test_augmentation_draws_depend_only_on_seed_epoch_and_batch(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from fourierpc.transforms import VariableJitter
+    from fourierpc.types import Observation
+
+    write_cache(tmp_path / "cache")
+    dm = BaseDataModule(str(tmp_path / "cache"), horizon=4, batch_size=4, num_workers=0,
+                        train_transform=VariableJitter(0.001))  # fmt: skip
+    dm.trainer = SimpleNamespace(training=True, current_epoch=2, global_rank=0)
+    batch = {"obs": Observation(points=torch.zeros(2, 5, 3))}
+    torch.manual_seed(0)
+    before = torch.get_rng_state()
+    first = dm.on_after_batch_transfer(batch, 0)["obs"].points
+    assert torch.equal(torch.get_rng_state(), before)  # the global RNG is neither used nor moved
+    again = BaseDataModule(str(tmp_path / "cache"), horizon=4, batch_size=4, num_workers=0,
+                           train_transform=VariableJitter(0.001))  # fmt: skip
+    again.trainer = SimpleNamespace(training=True, current_epoch=2, global_rank=0)
+    torch.manual_seed(123)  # another global state: the same draws
+    assert torch.equal(again.on_after_batch_transfer(batch, 0)["obs"].points, first)
+    second = again.on_after_batch_transfer(batch, 0)["obs"].points  # the next batch: other draws
+    assert not torch.equal(second, first) and first.abs().max() > 0
 
 
 @pytest.mark.slow

@@ -108,6 +108,7 @@ class PrecisionEnv:
         goals: Every goal text, in slot order (right to left).
         action_dim: 4: ``(dx, dy, dz, dyaw)`` in metres and radians, clipped per step.
         proprio_dim: 5: ``(x, y, z, cos yaw, sin yaw)`` of the peg tip.
+        target_dim: 3 with ``config.observe_target`` (``obs.target`` is the goal slot's ``[x, y, yaw]``), else 0.
         max_episode_steps: From the config.
 
     Example:
@@ -147,6 +148,7 @@ class PrecisionEnv:
         self.preprocessor = preprocessor if preprocessor is not None else make_preprocessor(config)
         self.goals = goal_texts(config.num_slots)
         self.max_episode_steps = config.max_episode_steps
+        self.target_dim = 3 if config.observe_target else 0
         self._seeds = np.random.default_rng(seed)
         size = config.image_size
         k = intrinsics_from_fov(size, size, config.fov_deg)
@@ -200,7 +202,8 @@ class PrecisionEnv:
             ``(observation, reward, terminated, truncated, info)``: reward 1 on success; terminated on
             success; truncated after ``max_episode_steps``. ``info`` holds ``success``, ``slot`` (index of the
             slot the peg is in, ``-1`` if none), ``insertion`` (depth of the tip below the fixture top, m),
-            ``goal_index`` and ``steps``.
+            ``goal_index``, ``steps`` and ``metrics`` (see
+            [`precision_errors`][fourierpc.sim.precision.PrecisionEnv.precision_errors]).
 
         Raises:
             RuntimeError: If ``reset`` was not called.
@@ -240,7 +243,7 @@ class PrecisionEnv:
 
     # ----- privileged state and rendering -----
     def status(self) -> dict[str, Any]:
-        """Task state of the current pose: ``success``, ``slot``, ``insertion``, ``goal_index``, ``steps``."""
+        """Task state of the current pose: ``success``, ``slot``, ``insertion``, ``goal_index``, ``steps``, ``metrics``."""
         if self.state is None or self.scene is None:
             raise RuntimeError("PrecisionEnv.status called before reset()")
         s = self.state
@@ -254,6 +257,30 @@ class PrecisionEnv:
             "insertion": float(insertion),
             "goal_index": int(self.scene.goal_index),
             "steps": int(self.steps),
+            "metrics": self.precision_errors(),
+        }
+
+    def precision_errors(self) -> dict[str, float]:
+        """How far the peg is from fitting the goal slot: the continuous errors behind ``success``.
+
+        Returns:
+            ``{"distance_mm": ..., "yaw_error_deg": ...}``: the horizontal distance of the peg tip from the
+            goal slot's centre in millimetres, and the yaw difference between peg and fixture modulo 90
+            degrees (the peg is four-fold symmetric), in ``[0, 45]`` degrees. Evaluation stores the values of
+            an episode's last step (``EpisodeRecord.metrics``).
+
+        Raises:
+            RuntimeError: If ``reset`` was not called.
+        """
+        if self.state is None or self.scene is None:
+            raise RuntimeError("PrecisionEnv.precision_errors called before reset()")
+        s = self.state
+        gx, gy = self.scene.slot_world(self.scene.goal_index)
+        quarter = math.pi / 2
+        dyaw = (self.scene.fixture_yaw - s.yaw + quarter / 2) % quarter - quarter / 2
+        return {
+            "distance_mm": 1000.0 * math.hypot(s.x - gx, s.y - gy),
+            "yaw_error_deg": abs(math.degrees(dyaw)),
         }
 
     def proprio(self) -> np.ndarray:
@@ -297,7 +324,10 @@ class PrecisionEnv:
     def _observe(self) -> Observation:
         points = self.preprocessor.from_depth(self._depth(), self._k_t, self._c2w_t, generator=self._generator)
         proprio = torch.from_numpy(self.proprio())[None]
-        return Observation(points=points[None].contiguous(), proprio=proprio)
+        target = None
+        if self.config.observe_target and self.scene is not None:
+            target = torch.from_numpy(self.scene.goal_target())[None]
+        return Observation(points=points[None].contiguous(), proprio=proprio, target=target)
 
     def render_frame(self, camera: int = 0, size: int | None = None) -> np.ndarray:
         """A shaded colour picture of the scene (for videos and docs; never observed by the policy).

@@ -67,6 +67,9 @@ class PrecisionConfig:
         crop_low: Lower corner of the workspace crop (m).
         crop_high: Upper corner of the workspace crop (m).
         table_margin: Points below ``table_margin`` (the table plane is ``z = 0``) are removed (m).
+        observe_target: Also observe the goal slot's true pose as ``obs.target`` ``[x, y, fixture yaw]``
+            (privileged state, for the oracle of ``precision_oracle.yaml``; see
+            [`Scene.goal_target`][fourierpc.sim.precision.Scene.goal_target]).
     """
 
     clearance: float = 0.004
@@ -101,6 +104,7 @@ class PrecisionConfig:
     crop_low: tuple[float, float, float] = (-0.35, -0.35, -0.02)
     crop_high: tuple[float, float, float] = (0.35, 0.35, 0.40)
     table_margin: float = 0.005
+    observe_target: bool = False
 
     def __post_init__(self) -> None:
         # Normalise sequences to tuples so configs built from YAML/JSON lists compare and hash equal.
@@ -211,6 +215,11 @@ class Scene:
         c, s = math.cos(self.fixture_yaw), math.sin(self.fixture_yaw)
         off = self.slot_offsets[index]
         return (self.fixture_xy[0] - s * off, self.fixture_xy[1] + c * off)
+
+    def goal_target(self) -> np.ndarray:
+        """The goal slot's pose ``[x, y, fixture yaw]`` float32 (the privileged target of the oracle)."""
+        gx, gy = self.slot_world(self.goal_index)
+        return np.array([gx, gy, self.fixture_yaw], dtype=np.float32)
 
     def to_local(self, x: float, y: float) -> tuple[float, float]:
         """World ``(x, y)`` to the fixture's own frame."""

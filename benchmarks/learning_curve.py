@@ -1,0 +1,211 @@
+"""Learning curves of precision-task policies: success and continuous errors against optimiser steps.
+
+Every change to the recipe is judged on the same curve: EMA checkpoints saved every ``--every`` optimiser
+steps, each rolled out on the same fixed evaluation episodes (seeds ``--seed`` .. ``--seed + episodes - 1``,
+all below the demonstrations' 100000), at one or more ``action_steps`` (actions executed per predicted
+chunk before re-planning; an inference-time setting, so one training gives a curve per value).
+
+Two verbs::
+
+    # train: a shipped config (plus any CLI overrides after --), checkpoints every 500 steps
+    python benchmarks/learning_curve.py train --name default --config precision.yaml --max-steps 4000
+    python benchmarks/learning_curve.py train --name noff --config precision_noff.yaml --max-steps 4000 \\
+        -- --model.init_args.lr=3e-4
+    # evaluate every checkpoint of the runs on the fixed episodes, print the curves, write JSON + a figure
+    python benchmarks/learning_curve.py eval runs/curves/default runs/curves/noff --episodes 50 \\
+        --action-steps 10 4 --figure docs/figures/learning_curves.html
+
+``train`` runs ``fourierpc fit`` in a subprocess with the config's own settings, the shipped rollout
+callback removed (evaluation happens here, on checkpoints) and a ``ModelCheckpoint`` every ``--every``
+steps into ``<out>/<name>/checkpoints/step<N>.ckpt``. For side-by-side runs on a 2-core machine start
+two ``train`` commands at once with ``--threads 1`` (``OMP_NUM_THREADS=1``, ``num_workers 0``) each.
+
+``eval`` writes one ``fourierpc.rollout/1`` JSON per checkpoint and ``action_steps`` under
+``<run>/curve/`` (skipped when present, so an interrupted evaluation resumes), prints a table per run
+(step, success, median final distance of the peg tip to the goal slot's centre in mm, median yaw error
+modulo 90 degrees) and, with ``--figure``, draws success and median distance against step (plotly HTML).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+_CKPT = re.compile(r"step(\d+)\.ckpt$")
+
+
+def train(args: argparse.Namespace) -> int:
+    """Train one run with checkpoints every ``--every`` steps (a ``fourierpc fit`` subprocess)."""
+    run = Path(args.out) / args.name
+    run.mkdir(parents=True, exist_ok=True)
+    cfg = run / "curve_train.yaml"
+    cfg.write_text(
+        textwrap.dedent(
+            f"""\
+            # extends: {args.config}
+            trainer:
+              max_epochs: 100000
+              check_val_every_n_epoch: 100000
+              enable_progress_bar: false
+              callbacks:
+                - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+                  init_args:
+                    dirpath: {run.resolve() / "checkpoints"}
+                    every_n_train_steps: {args.every}
+                    save_top_k: -1
+                    filename: "step{{step:06d}}"
+                    auto_insert_metric_name: false
+            """
+        ),
+        encoding="utf-8",
+    )
+    env = dict(os.environ)
+    overrides = [f"--trainer.max_steps={args.max_steps}", f"--trainer.default_root_dir={run.resolve()}"]
+    if args.threads is not None:
+        env["OMP_NUM_THREADS"] = str(args.threads)
+        overrides.append("--data.init_args.num_workers=0")
+    cmd = [sys.executable, "-m", "fourierpc", "fit", "--config", str(cfg), *overrides, *args.overrides]
+    (run / "command.txt").write_text(" ".join(cmd) + "\n", encoding="utf-8")
+    print("+", " ".join(cmd), flush=True)
+    return subprocess.call(cmd, env=env)
+
+
+def _checkpoints(run: Path) -> list[tuple[int, Path]]:
+    found = []
+    for path in sorted((run / "checkpoints").glob("step*.ckpt")):
+        m = _CKPT.search(path.name)
+        if m:
+            found.append((int(m.group(1)), path))
+    return sorted(found)
+
+
+def _env_of(ckpt: Path) -> dict[str, Any]:
+    """The env spec a checkpoint was trained for (its datamodule state), else the default precision env."""
+    import torch
+
+    data = torch.load(ckpt, map_location="cpu", weights_only=True)
+    for value in data.values():
+        if isinstance(value, dict) and isinstance(value.get("eval_env"), dict):
+            return dict(value["eval_env"])
+    if int(data.get("hyper_parameters", {}).get("target_dim", 0) or 0) == 3:  # an oracle from before eval_env
+        return {"name": "precision", "observe_target": True}
+    return {"name": "precision"}
+
+
+def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Evaluate every checkpoint of ``run`` at every ``--action-steps`` value; returns the curve rows."""
+    import torch
+
+    from fourierpc.policy import load
+    from fourierpc.sim.evaluate import evaluate
+    from fourierpc.sim.results import read_results, write_results
+
+    torch.set_num_threads(args.threads or torch.get_num_threads())
+    rows = []
+    for step, ckpt in _checkpoints(run):
+        env = {**_env_of(ckpt), **args.env_kwargs}
+        policy = None
+        for k in args.action_steps:
+            out = run / "curve" / f"step{step:06d}_a{k}_seed{args.seed}_n{args.episodes}.json"
+            if out.exists():
+                result = read_results(out)
+            else:
+                if policy is None:
+                    policy = load(str(ckpt))
+                policy.action_steps = min(k, policy.horizon)
+                result = evaluate(policy, env, episodes=args.episodes, seed=args.seed, progress=args.progress)
+                result.checkpoint = str(ckpt.resolve())
+                result.method = run.name
+                result.extra.update({"global_step": step, "action_steps": k})
+                write_results(result, out)
+            s = result.summary
+            med = s["tasks"].get("precision", {}).get("median_metrics", {}) if s["tasks"] else {}
+            rows.append(
+                {
+                    "run": run.name,
+                    "step": step,
+                    "action_steps": k,
+                    "success": s["success_rate"],
+                    "distance_mm": med.get("distance_mm", float("nan")),
+                    "yaw_error_deg": med.get("yaw_error_deg", float("nan")),
+                }
+            )
+            print(
+                f"{run.name:>24s}  step {step:6d}  a{k:<2d}  success {s['successes']:3d}/{s['episodes']:<3d}"
+                f"  median distance {rows[-1]['distance_mm']:6.1f} mm  median yaw {rows[-1]['yaw_error_deg']:5.1f} deg",
+                flush=True,
+            )
+    return rows
+
+
+def figure(rows: list[dict[str, Any]], path: str) -> None:
+    """Success rate and median final distance against optimiser step, one line per run and action_steps."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    fig = make_subplots(rows=1, cols=2, subplot_titles=("success rate", "median final distance (mm)"))
+    keys = sorted({(r["run"], r["action_steps"]) for r in rows})
+    for run, k in keys:
+        pts = sorted((r for r in rows if (r["run"], r["action_steps"]) == (run, k)), key=lambda r: r["step"])
+        name = f"{run} (a={k})"
+        steps = [r["step"] for r in pts]
+        fig.add_trace(go.Scatter(x=steps, y=[r["success"] for r in pts], name=name, legendgroup=name), 1, 1)
+        fig.add_trace(
+            go.Scatter(x=steps, y=[r["distance_mm"] for r in pts], name=name, legendgroup=name, showlegend=False),
+            1,
+            2,
+        )
+    fig.update_xaxes(title_text="optimiser step")
+    fig.update_yaxes(range=[0, 1.02], row=1, col=1)
+    fig.update_yaxes(type="log", row=1, col=2)
+    fig.update_layout(height=420, margin=dict(l=40, r=10, t=40, b=40))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.write_html(path, include_plotlyjs="cdn", full_html=True)
+    print(f"wrote {path}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse the arguments and run ``train`` or ``eval``."""
+    import json
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="verb", required=True)
+    t = sub.add_parser("train", help="train one run with periodic checkpoints")
+    t.add_argument("--name", required=True, help="run name (folder under --out)")
+    t.add_argument("--config", default="precision.yaml", help="shipped config or YAML path")
+    t.add_argument("--out", default="runs/curves", help="parent folder of the runs")
+    t.add_argument("--max-steps", type=int, default=4000)
+    t.add_argument("--every", type=int, default=500, help="checkpoint every N optimiser steps")
+    t.add_argument("--threads", type=int, default=None, help="torch threads (sets num_workers 0); default: all")
+    t.add_argument("overrides", nargs="*", help="extra fourierpc fit arguments (after --)")
+    e = sub.add_parser("eval", help="evaluate every checkpoint of the runs on the fixed episodes")
+    e.add_argument("runs", nargs="+", help="run folders (with checkpoints/step*.ckpt)")
+    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--seed", type=int, default=0, help="base evaluation seed (episodes seed..seed+episodes-1)")
+    e.add_argument("--action-steps", type=int, nargs="+", default=[10])
+    e.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON make_env kwargs (e.g. clearance)")
+    e.add_argument("--threads", type=int, default=None)
+    e.add_argument("--figure", default=None, help="write the curves as plotly HTML here")
+    e.add_argument("--rows", default=None, help="write the curve rows as JSON here")
+    e.add_argument("--no-progress", dest="progress", action="store_false")
+    args = p.parse_args(argv)
+    if args.verb == "train":
+        return train(args)
+    if args.seed + args.episodes > 100_000:
+        p.error("evaluation seeds must stay below 100000 (the demonstrations' seeds start there)")
+    rows = [row for run in args.runs for row in evaluate_run(Path(run), args)]
+    if args.rows:
+        Path(args.rows).write_text(json.dumps(rows, indent=1), encoding="utf-8")
+    if args.figure and rows:
+        figure(rows, args.figure)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
