@@ -5,7 +5,8 @@ steps, each rolled out on the same fixed evaluation episodes (seeds ``--seed`` .
 all below the demonstrations' 100000), at one or more ``action_steps`` (actions executed per predicted
 chunk before re-planning; an inference-time setting, so one training gives a curve per value).
 
-Two verbs::
+Three verbs (``probe`` correlates each checkpoint's denoiser estimate with the expert's actions per action
+dimension on validation frames, without rollouts: how much the policy has learned from its conditioning)::
 
     # train: a shipped config (plus any CLI overrides after --), checkpoints every 500 steps
     python benchmarks/learning_curve.py train --name default --config precision.yaml --max-steps 4000
@@ -14,6 +15,7 @@ Two verbs::
     # evaluate every checkpoint of the runs on the fixed episodes, print the curves, write JSON + a figure
     python benchmarks/learning_curve.py eval runs/curves/default runs/curves/noff --episodes 50 \\
         --action-steps 10 4 --figure docs/figures/learning_curves.html
+    python benchmarks/learning_curve.py probe runs/curves/default --sigmas 80 2 0.5
 
 ``train`` runs ``fourierpc fit`` in a subprocess with the config's own settings, the shipped rollout
 callback removed (evaluation happens here, on checkpoints) and a ``ModelCheckpoint`` every ``--every``
@@ -144,6 +146,55 @@ def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
     return rows
 
 
+def probe(args: argparse.Namespace) -> int:
+    """What each checkpoint has learned from its conditioning, per action dimension, without rollouts.
+
+    For validation frames, the denoiser's estimate ``D(a + sigma n; sigma)`` of the first action of the chunk is
+    correlated with the expert's action at several noise levels. At large ``sigma`` the noisy input carries no
+    information, so the correlation measures how well the policy predicts the action from the observation and
+    goal alone (its conditional mean); at small ``sigma`` it approaches 1 for any network (the input is the answer).
+    """
+    import numpy as np
+    import torch
+
+    from fourierpc.data.precision import PrecisionDataModule
+    from fourierpc.policy import load
+
+    torch.set_num_threads(args.threads or torch.get_num_threads())
+    names = ["dx", "dy", "dz", "dyaw"]
+    for run in args.runs:
+        for step, ckpt in _checkpoints(Path(run)):
+            env = _env_of(ckpt)
+            policy = load(str(ckpt))
+            dm = PrecisionDataModule(
+                num_demos=args.demos,
+                observe_target=bool(env.get("observe_target")),
+                num_workers=0,
+                batch_size=args.frames,
+                progress=False,
+            )
+            dm.prepare_data()
+            dm.setup("fit")
+            batch = next(iter(dm.val_dataloader()))
+            gen = torch.Generator().manual_seed(0)
+            x0 = policy.action_norm.normalize(batch["actions"].float())
+            with torch.inference_mode():
+                prefix = policy.condition(batch["obs"], batch["goal"])
+                cells = []
+                for sigma in args.sigmas:
+                    noise = torch.randn(x0.shape, generator=gen)
+                    s = torch.full((x0.shape[0],), float(sigma))
+                    d = policy.edm.denoise(
+                        lambda x, c, _p=policy, _pre=prefix: _p.denoiser(x, c, _pre), x0 + sigma * noise, s
+                    )
+                    corr = [
+                        float(np.corrcoef(d[:, 0, k].numpy(), x0[:, 0, k].numpy())[0, 1]) for k in range(x0.shape[-1])
+                    ]
+                    cells.append(f"sigma {sigma:g}: " + " ".join(f"{n} {c:+.2f}" for n, c in zip(names, corr)))
+            print(f"{Path(run).name:>24s}  step {step:6d}  " + " | ".join(cells), flush=True)
+    return 0
+
+
 def figure(rows: list[dict[str, Any]], path: str) -> None:
     """Success rate and median final distance against optimiser step, one line per run and action_steps."""
     import plotly.graph_objects as go
@@ -194,9 +245,17 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--figure", default=None, help="write the curves as plotly HTML here")
     e.add_argument("--rows", default=None, help="write the curve rows as JSON here")
     e.add_argument("--no-progress", dest="progress", action="store_false")
+    q = sub.add_parser("probe", help="correlate the denoiser's estimate with the expert's actions (no rollouts)")
+    q.add_argument("runs", nargs="+", help="run folders (with checkpoints/step*.ckpt)")
+    q.add_argument("--sigmas", type=float, nargs="+", default=[80.0, 2.0, 0.5])
+    q.add_argument("--demos", type=int, default=150, help="num_demos of the data the frames come from")
+    q.add_argument("--frames", type=int, default=512, help="validation frames")
+    q.add_argument("--threads", type=int, default=None)
     args = p.parse_args(argv)
     if args.verb == "train":
         return train(args)
+    if args.verb == "probe":
+        return probe(args)
     if args.seed + args.episodes > 100_000:
         p.error("evaluation seeds must stay below 100000 (the demonstrations' seeds start there)")
     rows = [row for run in args.runs for row in evaluate_run(Path(run), args)]

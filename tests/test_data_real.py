@@ -199,7 +199,7 @@ def test_converter_roundtrip_and_h5_equivalence(tmp_path: Path) -> None:
         b, _ = preprocess_frame(h5, t, no_downsampling())
         np.testing.assert_array_equal(a, b)
     h5.close()
-    with pytest.raises(RecordingError, match="already exists"):
+    with pytest.raises(FileExistsError, match="already exists"):
         convert_folder(rec, tmp_path / "h5")
     with pytest.raises(RecordingError, match="outside the source"):
         convert_folder(rec, rec / "out")

@@ -270,3 +270,13 @@ def test_deepcopy_and_default_goal_encoder_is_offline() -> None:
     assert model.model.goal_proj.in_features == 384
     clone = copy.deepcopy(model.deployable())
     assert isinstance(clone, Policy)
+
+
+def test_lognormal_noise_levels_follow_p_mean_and_p_std() -> None:
+    enc = TinyEncoder()
+    module = DiffusionPolicy(enc, LearnedGoalEmbedding(dim=4), action_dim=2, horizon=3, embed_dim=8, num_blocks=1,
+                             num_heads=1, noise_distribution="lognormal", p_mean=0.5, p_std=0.3)  # fmt: skip
+    edm = module.model.edm
+    assert (edm.p_mean, edm.p_std) == (0.5, 0.3)
+    sig = edm.sample_sigma(20000, generator=torch.Generator().manual_seed(0))
+    assert abs(float(sig.log().mean()) - 0.5) < 0.01 and abs(float(sig.log().std()) - 0.3) < 0.01

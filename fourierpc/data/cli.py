@@ -78,7 +78,10 @@ def info_text(path: str | os.PathLike[str]) -> str:
     from fourierpc.data.real import open_recording
 
     episodes = open_recording(root)
+    from fourierpc.data.real import RecordingError
+
     lengths, tasks, goals, lo, hi = [], Counter(), Counter(), None, None
+    mismatched: list[str] = []
     cams: dict[str, tuple[int, ...]] = {}
     for ep in episodes:
         with ep:
@@ -87,6 +90,13 @@ def info_text(path: str | os.PathLike[str]) -> str:
             goals[meta.get("goal", "")] += 1
             acts = np.asarray(ep.array("actions"), dtype=np.float64)
             lengths.append(len(acts))
+            for key in ("timestamps", "states"):
+                try:
+                    n = ep.shape(key)[0]
+                except (RecordingError, IndexError):
+                    continue
+                if n != len(acts):
+                    mismatched.append(f"  {ep.name}: {n} {key} for {len(acts)} actions")
             lo = acts.min(0) if lo is None else np.minimum(lo, acts.min(0))
             hi = acts.max(0) if hi is None else np.maximum(hi, acts.max(0))
             for cam in ep.cameras():
@@ -101,6 +111,9 @@ def info_text(path: str | os.PathLike[str]) -> str:
         lines.append(f"action dim {len(lo)}, ranges:")
         lines += _range_lines("action", lo, hi)
     lines.append("cloud sizes: not preprocessed yet (build a cache, or `fourierpc data show` a frame)")
+    if mismatched:
+        lines.append(f"inconsistent frame counts in {len(mismatched)} place(s) (run `fourierpc data check`):")
+        lines += mismatched
     return "\n".join(lines)
 
 
@@ -200,7 +213,23 @@ def show_html(
     return {"points": int(len(points)), "crop_min": crop_min, "crop_max": crop_max, "out": str(out)}
 
 
-def _check(path: Path) -> int:
+def _config_preprocessor(config: str) -> Any:
+    """The ``PointCloudPreprocessor`` a (shipped or own) config's real-robot datamodule would build."""
+    import yaml
+
+    from fourierpc.cli import config_chain
+    from fourierpc.geometry import PointCloudPreprocessor
+
+    args: dict[str, Any] = {}
+    for path in config_chain(config):
+        doc = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
+        args.update(((doc.get("data") or {}).get("init_args")) or {})
+    keys = ("max_depth", "crop_min", "crop_max", "table_height", "num_random", "voxel_size")
+    defaults = {"max_depth": 2.0, "num_random": 32768, "voxel_size": 0.01}
+    return PointCloudPreprocessor(**{k: args.get(k, defaults.get(k)) for k in keys})
+
+
+def _check(path: Path, preprocessor: Any = None) -> int:
     if _is_cache(path):
         try:
             cache = EpisodeCache(path)
@@ -215,7 +244,7 @@ def _check(path: Path) -> int:
         return 0
     from fourierpc.data.real import check_recording
 
-    problems = check_recording(path)
+    problems = check_recording(path, preprocessor if preprocessor is not None else True)
     for p in problems:
         print(p)
     errors = sum(p.severity == "error" for p in problems)
@@ -241,6 +270,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--num-random", type=int, default=32768)
     p = sub.add_parser("check", help="Validate a recording or cache; report every problem with file and frame.")
     p.add_argument("path")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="check every frame with the preprocessing of this config's datamodule (default: real-robot defaults)",
+    )
     p = sub.add_parser("convert", help="Convert a plain frame folder (PNG/NPY + JSON) to the HDF5 recording format.")
     p.add_argument("src")
     p.add_argument("dst")
@@ -255,7 +289,8 @@ def data_main(argv: list[str]) -> int:
         argv: Arguments after ``data``.
 
     Returns:
-        Exit code: 0 on success, 1 when ``check`` finds errors, 2 on bad input.
+        Exit code: 0 on success, 1 when the data is unusable (``check`` finds errors, a damaged cache or
+        recording), 2 on bad arguments.
     """
     args = _parser().parse_args(argv)
     from fourierpc.data.real import RecordingError
@@ -281,12 +316,16 @@ def data_main(argv: list[str]) -> int:
             print(f"wrote {res['out']} ({res['points']} points)")
             return 0
         if args.action == "check":
-            return _check(Path(args.path))
+            pre = _config_preprocessor(args.config) if args.config else None
+            return _check(Path(args.path), pre)
         from fourierpc.data.real import convert_folder
 
         files = convert_folder(args.src, args.dst, overwrite=args.overwrite)
         print(f"wrote {len(files)} episodes to {args.dst}")
         return 0
-    except (RecordingError, CorruptCacheError, EmptyCloudError, IndexError) as err:
+    except (IndexError, FileExistsError) as err:  # an --episode / --frame outside the data, an existing output
         print(f"fourierpc data {args.action}: error: {err}", file=sys.stderr)
         return 2
+    except (RecordingError, CorruptCacheError, EmptyCloudError) as err:  # the data itself is unusable
+        print(f"fourierpc data {args.action}: error: {err}", file=sys.stderr)
+        return 1

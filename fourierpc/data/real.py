@@ -67,8 +67,10 @@ __all__ = [
     "Problem",
     "RealRobotDataModule",
     "RecordingError",
+    "check_clouds",
     "check_recording",
     "convert_folder",
+    "default_preprocessor",
     "open_recording",
     "preprocess_frame",
     "write_h5_episode",
@@ -628,12 +630,13 @@ def convert_folder(src: str | os.PathLike[str], dst: str | os.PathLike[str], ove
 
     Raises:
         RecordingError: If the source is malformed (naming file, frame and key) or ``dst`` is unusable.
+        FileExistsError: If ``dst`` exists and ``overwrite`` is false.
     """
     src_path, dst_path = Path(src).resolve(), Path(dst).resolve()
     if dst_path == src_path or src_path in dst_path.parents:
         raise RecordingError(f"{dst_path}: output must lie outside the source {src_path} (sources are never modified)")
     if dst_path.exists() and not overwrite:
-        raise RecordingError(f"{dst_path}: already exists (pass overwrite=True / --overwrite to replace it)")
+        raise FileExistsError(f"{dst_path}: already exists (pass overwrite=True / --overwrite to replace it)")
     episodes = open_recording(src_path)
     if not all(isinstance(e, FolderEpisode) for e in episodes):
         raise RecordingError(f"{src_path}: is already in the recording format (HDF5); nothing to convert")
@@ -778,13 +781,56 @@ def check_episode(source: EpisodeSource) -> list[Problem]:
     return problems
 
 
-def check_recording(path: str | os.PathLike[str]) -> list[Problem]:
+def check_clouds(
+    source: EpisodeSource, preprocessor: PointCloudPreprocessor, cameras: Sequence[str] | None = None
+) -> list[Problem]:
+    """Run the preprocessing a datamodule would run on every frame; a frame left without points is an error.
+
+    Args:
+        source: The episode.
+        preprocessor: The preprocessing of the config that will train on the recording.
+        cameras: Cameras to fuse (default: all).
+
+    Returns:
+        One error per frame whose cloud is empty after a stage (naming the stage), e.g. a frame whose depth
+        images are all zero or NaN, or whose points all lie outside the crop box.
+    """
+    problems = []
+    try:
+        t_len = source.shape("actions")[0]
+    except (RecordingError, IndexError):
+        return problems
+    gen = torch.Generator().manual_seed(0)
+    for t in range(t_len):
+        try:
+            preprocess_frame(source, t, preprocessor, cameras, gen)
+        except EmptyCloudError as err:
+            problems.append(Problem(source.where("depth"), "depth", f"no point left after preprocessing: {err}", t))
+        except RecordingError:
+            continue  # reported by check_episode
+        if len(problems) > 200:
+            break
+    return problems
+
+
+def default_preprocessor() -> PointCloudPreprocessor:
+    """The preprocessing of a ``RealRobotDataModule`` with its default arguments (what ``data check`` uses)."""
+    return PointCloudPreprocessor(max_depth=2.0, num_random=32768, voxel_size=0.01)
+
+
+def check_recording(
+    path: str | os.PathLike[str], preprocessor: PointCloudPreprocessor | None | bool = True
+) -> list[Problem]:
     """Validate a recording (either layout) and report every problem with file and frame.
 
-    Also checks that all episodes agree on cameras and action/state sizes.
+    Also checks that all episodes agree on cameras and action/state sizes, and (unless ``preprocessor`` is
+    ``False``) that every frame keeps points after the preprocessing (see
+    [`check_clouds`][fourierpc.data.real.check_clouds]).
 
     Args:
         path: Anything [`open_recording`][fourierpc.data.real.open_recording] accepts.
+        preprocessor: The preprocessing to check the frames with; ``True``: ``default_preprocessor()``;
+            ``False`` / ``None``: skip that check.
 
     Returns:
         All problems found (empty for a clean recording).
@@ -793,11 +839,16 @@ def check_recording(path: str | os.PathLike[str]) -> list[Problem]:
         episodes = open_recording(path)
     except RecordingError as err:
         return [Problem(str(path), "recording", str(err))]
+    if preprocessor is True:
+        preprocessor = default_preprocessor()
     problems: list[Problem] = []
     ref: dict[str, Any] | None = None
     for ep in episodes:
         with ep:
-            problems += check_episode(ep)
+            found = check_episode(ep)
+            problems += found
+            if isinstance(preprocessor, PointCloudPreprocessor) and not any(p.severity == "error" for p in found):
+                problems += check_clouds(ep, preprocessor)
             try:
                 sig = {
                     "cameras": ep.cameras(),

@@ -29,12 +29,14 @@ anywhere: metadata is JSON, arrays are HDF5.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import shutil
 import tempfile
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -481,7 +483,7 @@ class EpisodeCache:
                     try:
                         self._handle = h5py.File(path, "r")
                     except OSError as err:
-                        raise CorruptCacheError(f"cannot open cache data file {path}: {err}") from err
+                        raise CorruptCacheError(f"cannot open cache data file {path}: {err}{_REBUILD_HINT}") from err
                     self._pid = pid
         return self._handle
 
@@ -489,8 +491,11 @@ class EpisodeCache:
         self._record(i)
         try:
             return self._file()[f"ep_{i:06d}"]
-        except KeyError as err:
-            raise CorruptCacheError(f"{self.path / _DATA}: group ep_{i:06d} is missing") from err
+        except (KeyError, OSError, RuntimeError, ValueError) as err:
+            raise CorruptCacheError(
+                f"{self.path / _DATA}: episode {i} (group ep_{i:06d}) is missing or unreadable "
+                f"({type(err).__name__}: {err}){_REBUILD_HINT}"
+            ) from err
 
     def frame(self, i: int, t: int) -> dict[str, np.ndarray | None]:
         """Read frame ``t`` of episode ``i``.
@@ -507,7 +512,7 @@ class EpisodeCache:
         if not 0 <= t < length:
             raise IndexError(f"frame {t} out of range: episode {i} of {self.path} has {length} frames")
         g = self._group(i)
-        with self._lock:
+        with self._lock, self._reading(i, t):
             offsets = g["offsets"][t : t + 2]
             out: dict[str, np.ndarray | None] = {"points": _dequantize(g["points"][offsets[0] : offsets[1]])}
             for name in ("proprio", "target"):
@@ -519,14 +524,31 @@ class EpisodeCache:
     def actions(self, i: int) -> np.ndarray:
         """All actions ``(T, A)`` float32 of episode ``i``."""
         g = self._group(i)
-        with self._lock:
-            return g["actions"][()].astype(np.float32)
+        with self._lock, self._reading(i):
+            acts = g["actions"][()].astype(np.float32)
+        if len(acts) != int(self._record(i)["length"]):
+            raise CorruptCacheError(
+                f"{self.path}: episode {i} has {len(acts)} actions but the manifest says length "
+                f"{self._record(i)['length']}{_REBUILD_HINT}"
+            )
+        return acts
 
     def proprio(self, i: int) -> np.ndarray | None:
         """All proprioception ``(T, P)`` float32 of episode ``i``, or ``None``."""
         g = self._group(i)
-        with self._lock:
+        with self._lock, self._reading(i):
             return g["proprio"][()].astype(np.float32) if "proprio" in g else None
+
+    @contextlib.contextmanager
+    def _reading(self, i: int, t: int | None = None) -> Iterator[None]:
+        """Turn an h5py read failure into a ``CorruptCacheError`` naming the file, episode and frame."""
+        try:
+            yield
+        except (OSError, KeyError, RuntimeError, ValueError, IndexError) as err:
+            where = f"episode {i}" + ("" if t is None else f", frame {t}")
+            raise CorruptCacheError(
+                f"{self.path / _DATA}: {where} is unreadable ({type(err).__name__}: {err}){_REBUILD_HINT}"
+            ) from err
 
     def close(self) -> None:
         """Close this process's file handle (reopened on the next access)."""
@@ -537,6 +559,12 @@ class EpisodeCache:
 
     def __repr__(self) -> str:
         return f"EpisodeCache({str(self.path)!r}, episodes={self.num_episodes}, frames={self.num_frames})"
+
+
+_REBUILD_HINT = (
+    "; the cache is damaged: delete its folder (or pass --force to `fourierpc demos`) and it is rebuilt from "
+    "the source data"
+)
 
 
 def _read_manifest(path: Path) -> dict[str, Any]:

@@ -31,6 +31,8 @@ POLICY_ARGS = (
     "sigma_min",
     "sigma_max",
     "noise_distribution",
+    "p_mean",
+    "p_std",
     "num_steps",
     "sampler",
     "action_steps",
@@ -100,6 +102,8 @@ class Policy(nn.Module):
         sigma_min: EDM ``sigma_min``.
         sigma_max: EDM ``sigma_max``.
         noise_distribution: Training noise-level distribution (see [`EDM`][fourierpc.diffusion.EDM]).
+        p_mean: Mean of ``ln sigma`` for ``noise_distribution="lognormal"`` (EDM's -1.2).
+        p_std: Standard deviation of ``ln sigma`` for ``"lognormal"`` (EDM's 1.2).
         num_steps: Denoising steps per policy call.
         sampler: ``"ddim"``, ``"euler"`` or ``"heun"``.
         action_steps: Actions of each chunk that ``select_action`` executes before re-planning
@@ -128,6 +132,8 @@ class Policy(nn.Module):
         sigma_min: float = 0.001,
         sigma_max: float = 80.0,
         noise_distribution: str = "exponential",
+        p_mean: float = -1.2,
+        p_std: float = 1.2,
         num_steps: int = 10,
         sampler: str = "ddim",
         action_steps: int | None = None,
@@ -160,7 +166,7 @@ class Policy(nn.Module):
         self.sampler = sampler
         self.action_steps = action_steps if action_steps is not None else horizon
         self.cache_kv = cache_kv
-        self.edm = EDM(sigma_data, sigma_min, sigma_max, noise_distribution)
+        self.edm = EDM(sigma_data, sigma_min, sigma_max, noise_distribution, p_mean=p_mean, p_std=p_std)
 
         token_dim = int(encoder.token_dim)
         n_obs = encoder.num_tokens

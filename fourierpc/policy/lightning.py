@@ -47,6 +47,9 @@ class DiffusionPolicy(pl.LightningModule):
         sigma_min: EDM ``sigma_min``.
         sigma_max: EDM ``sigma_max``.
         noise_distribution: Training noise-level distribution (``"exponential"``, ``"lognormal"``, ``"uniform"``).
+        p_mean: Mean of ``ln sigma`` for ``"lognormal"`` (EDM's -1.2; larger values train more at high noise,
+            where the policy learns to predict actions from its conditioning).
+        p_std: Standard deviation of ``ln sigma`` for ``"lognormal"``.
         num_steps: Denoising steps when sampling.
         sampler: ``"ddim"``, ``"euler"`` or ``"heun"``.
         action_steps: Actions executed per chunk by ``select_action`` (``None``: all ``horizon``).
@@ -80,6 +83,8 @@ class DiffusionPolicy(pl.LightningModule):
         sigma_min: float = 0.001,
         sigma_max: float = 80.0,
         noise_distribution: str = "exponential",
+        p_mean: float = -1.2,
+        p_std: float = 1.2,
         num_steps: int = 10,
         sampler: str = "ddim",
         action_steps: int | None = None,

@@ -281,3 +281,53 @@ def test_unknown_shipped_config_name(capsys: pytest.CaptureFixture) -> None:
 
     assert main(["fit", "--config", "no_such_config.yaml"]) == 2
     assert "neither a file nor a shipped config" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------------- issue-20 cases
+@pytest.mark.parametrize("fill", [0, np.nan])
+def test_check_fails_a_recording_whose_frames_yield_no_point(tmp_path: Path, fill: float, capsys) -> None:  # noqa: ANN001
+    from fourierpc.cli import main
+
+    depth = np.full((T, H, W), fill, np.float32) if np.isnan(fill) else np.zeros((T, H, W), np.uint16)
+    _recording(tmp_path / "rec", **{"cameras/front/depth": depth})
+    errors = _errors(tmp_path / "rec")
+    assert len(errors) == T and all("no point left after preprocessing" in e for e in errors)
+    assert main(["data", "check", str(tmp_path / "rec")]) == 1
+    assert f"{T} errors" in capsys.readouterr().out
+
+
+def test_check_uses_the_config_preprocessing(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    from fourierpc.cli import main
+
+    _recording(tmp_path / "rec")  # depth 0.5 m along +z from a camera at z = 1: points at z = 1.5
+    assert main(["data", "check", str(tmp_path / "rec")]) == 0
+    cfg = tmp_path / "crop.yaml"
+    cfg.write_text("data:\n  init_args:\n    crop_min: [-1, -1, -1]\n    crop_max: [1, 1, 0.2]\n")
+    assert main(["data", "check", str(tmp_path / "rec"), "--config", str(cfg)]) == 1
+    assert "empty after the 'crop' stage" in capsys.readouterr().out
+
+
+def test_info_reports_timestamps_that_do_not_match_actions(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    from fourierpc.cli import main
+
+    _recording(tmp_path / "rec", timestamps=np.arange(T - 1, dtype=np.float64) * 0.1)
+    assert main(["data", "info", str(tmp_path / "rec")]) == 0
+    out = capsys.readouterr().out
+    assert f"{T - 1} timestamps for {T} actions" in out
+
+
+def test_damaged_cache_and_edited_manifest_get_one_line_rc_1(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    from fourierpc.cli import main
+
+    cache = tmp_path / "cache"
+    with EpisodeWriter(cache, {"source": "test"}) as w:
+        for ep in tiny_episodes(3):
+            w.add(ep)
+    manifest = json.loads((cache / "manifest.json").read_text())
+    manifest["episodes"][1]["length"] += 2
+    (cache / "manifest.json").write_text(json.dumps(manifest))
+    for verb in ("info", "check"):
+        assert main(["data", verb, str(cache)]) == 1
+        cap = capsys.readouterr()
+        text = (cap.out + cap.err).strip().splitlines()[-1]
+        assert "episode 1 has" in text and "manifest says length" in text and "delete its folder" in text
