@@ -111,6 +111,8 @@ def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
     torch.set_num_threads(args.threads or torch.get_num_threads())
     rows = []
     for step, ckpt in _checkpoints(run):
+        if args.steps and step not in args.steps:
+            continue
         env = {**_env_of(ckpt), **args.env_kwargs}
         policy = None
         for k in args.action_steps:
@@ -240,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--episodes", type=int, default=50)
     e.add_argument("--seed", type=int, default=0, help="base evaluation seed (episodes seed..seed+episodes-1)")
     e.add_argument("--action-steps", type=int, nargs="+", default=[10])
+    e.add_argument("--steps", type=int, nargs="+", default=None, help="only these checkpoint steps")
     e.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON make_env kwargs (e.g. clearance)")
     e.add_argument("--threads", type=int, default=None)
     e.add_argument("--figure", default=None, help="write the curves as plotly HTML here")

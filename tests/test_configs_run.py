@@ -17,11 +17,13 @@ ENCODER = {
     "PointPatch": ["num_patches=8", "patch_size=8", "token_dim=32", "depth=1", "num_heads=2", "pointnet_width=16"],
     "DP3": ["hidden_dims=[16, 32]", "token_dim=32"],
     "PCM": ["num_patches=8", "patch_size=8", "token_dim=32", "pointnet_width=16"],
+    "NoObservation": ["token_dim=32"],
 }
 
 
 def _encoder_args(config: str) -> list[str]:
     name = "DP3" if "dp3" in config else "PCM" if "pcm" in config else "PointPatch"
+    name = "NoObservation" if "oracle" in config else name
     return [f"--model.init_args.encoder.init_args.{a}" for a in ENCODER[name]]
 
 

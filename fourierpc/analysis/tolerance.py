@@ -80,7 +80,8 @@ def tolerance_curves(
 
     Example:
         >>> import numpy as np
-        >>> tolerance_curves({"A": {"t": np.array([0.5, 2.0, 9.0, 40.0])}}, [0, 1, 10])["A"]["t"]
+        >>> curves = tolerance_curves({"A": {"t": np.array([0.5, 2.0, 9.0, 40.0])}}, [0, 1, 10])
+        >>> curves.get("A").get("t")
         array([0.  , 0.25, 0.75])
     """
     thr = np.asarray(thresholds, dtype=np.float64)

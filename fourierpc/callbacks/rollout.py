@@ -378,6 +378,8 @@ class RolloutCallback(Callback):
                 metrics[f"rollout/{key}/success"] = float(stats["success_rate"])
                 metrics[f"rollout/{key}/length"] = float(stats["mean_length"])
                 metrics[f"rollout/{key}/errors"] = float(stats["errors"])
+                for name, value in stats.get("median_metrics", {}).items():
+                    metrics[f"rollout/{key}/median_{name}"] = float(value)
                 rates.append(float(stats["success_rate"]))
         metrics["rollout/success_mean"] = float(np.mean(rates)) if rates else math.nan
         return metrics

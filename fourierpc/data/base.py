@@ -24,7 +24,14 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from fourierpc.data.store import CorruptCacheError, EpisodeCache, EpisodeWriter
 from fourierpc.types import Observation
 
-__all__ = ["BaseDataModule", "EpisodeDataset", "EpochSampler", "collate_samples", "split_episodes"]
+__all__ = [
+    "BaseDataModule",
+    "EpisodeDataset",
+    "EpochSampler",
+    "ResumableDataLoader",
+    "collate_samples",
+    "split_episodes",
+]
 
 
 def split_episodes(num_episodes: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
@@ -83,6 +90,23 @@ class EpochSampler(Sampler[int]):
         order = np.random.default_rng([self.seed, self.epoch]).permutation(self.num_samples)
         skip, self._skip = self._skip, 0
         return iter(order[skip:].tolist())
+
+
+class ResumableDataLoader(DataLoader):
+    """The single-process training loader: tells Lightning that a mid-epoch resume is handled.
+
+    Resuming is done by the datamodule (its checkpointed batch count makes the
+    [`EpochSampler`][fourierpc.data.base.EpochSampler] skip the batches already trained on), so the loader's
+    own state is empty. Having ``state_dict`` / ``load_state_dict`` keeps Lightning from warning that the
+    loader "is not resumable" on every resume.
+    """
+
+    def state_dict(self) -> dict[str, Any]:
+        """Nothing to store: the datamodule's ``state_dict`` holds the progress."""
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Nothing to restore (see the class docstring)."""
 
 
 class EpisodeDataset(Dataset):
@@ -468,7 +492,7 @@ class BaseDataModule(pl.LightningDataModule):
         if resume is not None and trainer is not None and resume["epoch"] == trainer.current_epoch:
             if 0 < resume["batches"] < num_batches:
                 sampler.skip_once(resume["batches"] * self.batch_size)
-        return DataLoader(
+        return ResumableDataLoader(
             self.train_dataset,
             batch_size=self.batch_size,
             sampler=sampler,

@@ -97,7 +97,8 @@ def _stall(root: Path) -> list[dict]:
 
 
 def _resume_and_compare(root: Path, reference: Path, resumed_from: int, **config: object) -> None:
-    run_fit(fit_config(root, MAX_STEPS, EVERY, **config), "--ckpt_path", "last")  # type: ignore[arg-type]
+    proc = run_fit(fit_config(root, MAX_STEPS, EVERY, **config), "--ckpt_path", "last")  # type: ignore[arg-type]
+    assert "not resumable" not in proc.stderr  # the datamodule resumes mid-epoch: no misleading warning
     ref_losses, losses = _losses(reference), _losses(root)
     assert sorted(ref_losses) == list(range(MAX_STEPS))
     resumed = {s: v for s, v in losses.items() if s >= resumed_from}
