@@ -1,7 +1,8 @@
 # Built-in precision task, the longer CPU run: the best recipe of the learning-curve study (no dropout, log-normal noise levels, lr 1e-3 with warm-up, 500 demos), 16,000 steps (about an hour on a free 2-core CPU).
 # extends: precision.yaml
 # Measured so far (docs: "Why policies do not learn yet"): the yaw alignment starts to be learned after
-# about 4,500 steps with these settings and never within 6,000 with the paper's dropouts.
+# about 4,500 steps with these settings (not within 4,000 with the paper's dropouts); run here to step
+# 9,000 only (7.4 mm median final distance, 4.9 degrees, 0-2 of 20 successes), not to the end.
 trainer:
   max_epochs: -1
   max_steps: 16000

@@ -10,6 +10,7 @@ split, samples observation-history/action-chunk windows and collates them into t
 from __future__ import annotations
 
 import os
+import warnings
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,7 +29,6 @@ __all__ = [
     "BaseDataModule",
     "EpisodeDataset",
     "EpochSampler",
-    "ResumableDataLoader",
     "collate_samples",
     "split_episodes",
 ]
@@ -90,23 +90,6 @@ class EpochSampler(Sampler[int]):
         order = np.random.default_rng([self.seed, self.epoch]).permutation(self.num_samples)
         skip, self._skip = self._skip, 0
         return iter(order[skip:].tolist())
-
-
-class ResumableDataLoader(DataLoader):
-    """The single-process training loader: tells Lightning that a mid-epoch resume is handled.
-
-    Resuming is done by the datamodule (its checkpointed batch count makes the
-    [`EpochSampler`][fourierpc.data.base.EpochSampler] skip the batches already trained on), so the loader's
-    own state is empty. Having ``state_dict`` / ``load_state_dict`` keeps Lightning from warning that the
-    loader "is not resumable" on every resume.
-    """
-
-    def state_dict(self) -> dict[str, Any]:
-        """Nothing to store: the datamodule's ``state_dict`` holds the progress."""
-        return {}
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        """Nothing to restore (see the class docstring)."""
 
 
 class EpisodeDataset(Dataset):
@@ -492,7 +475,12 @@ class BaseDataModule(pl.LightningDataModule):
         if resume is not None and trainer is not None and resume["epoch"] == trainer.current_epoch:
             if 0 < resume["batches"] < num_batches:
                 sampler.skip_once(resume["batches"] * self.batch_size)
-        return ResumableDataLoader(
+        if self.num_workers == 0:
+            # The skip above makes a mid-epoch resume exact in-process; Lightning cannot see that and would
+            # warn on every resume that the loader "is not resumable". With worker processes the resume is
+            # not exact yet (see the reliability page), so the warning stays.
+            warnings.filterwarnings("ignore", message=r".*checkpoint that ended before the epoch ended.*")
+        return DataLoader(
             self.train_dataset,
             batch_size=self.batch_size,
             sampler=sampler,

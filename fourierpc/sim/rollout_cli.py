@@ -160,7 +160,7 @@ def rollout_main(argv: Sequence[str]) -> int:
         argv: Arguments after ``rollout``.
 
     Returns:
-        Exit code: 0 on success, 2 on bad arguments.
+        Exit code: 0 on success, 1 when the checkpoint file cannot be loaded, 2 on bad arguments.
 
     Raises:
         FileNotFoundError: If the checkpoint does not exist (the CLI prints it as an error).
@@ -185,9 +185,9 @@ def rollout_main(argv: Sequence[str]) -> int:
 
     try:
         policy, method = _load_policy(args.ckpt, args.device, args.weights_only)
-    except (ValueError, ImportError, TypeError) as err:
+    except (ValueError, ImportError, TypeError) as err:  # the file is there but unusable: a data error
         print(f"fourierpc rollout: error: cannot load {args.ckpt!r}: {err}", file=sys.stderr)
-        return 2
+        return 2 if "weights_only=False" in str(err) else 1  # needing --trust-checkpoint is a usage error
     try:
         result = evaluate(
             policy,

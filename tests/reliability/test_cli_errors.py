@@ -39,7 +39,7 @@ def test_a_file_that_is_no_checkpoint_gets_one_line(verb: str, tmp_path: Path, c
     else:
         code = main(["spectrum", "--ckpt", str(fake), "--data", "precision.yaml", "--frames", "2"])
     err = capsys.readouterr().err.strip()
-    assert code in (1, 2)
+    assert code == 1  # a data error
     assert "is not a checkpoint file" in err and str(fake) in err
     assert len(err.splitlines()) == 1, err
     assert fake.read_bytes() == before  # nothing the user had is modified
@@ -63,3 +63,37 @@ def test_negative_max_steps_is_one_line(capsys: pytest.CaptureFixture) -> None:
     assert main(["fit", "--trainer.max_steps=-5", "--data.init_args.num_demos=2", "--trainer.logger=false"]) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
     assert len(errors) == 1 and "max_steps" in errors[0] and "-5" in errors[0]
+
+
+def _damaged_cache(root: Path) -> Path:
+    import os
+
+    from fourierpc.data import EpisodeWriter
+    from reliability._helpers import tiny_episodes
+
+    cache = root / "cache"
+    with EpisodeWriter(cache, {"source": "test"}) as w:
+        for ep in tiny_episodes(4):
+            w.add(ep)
+    data = cache / "episodes.h5"
+    size = data.stat().st_size
+    with data.open("r+b") as f:  # same size, HDF5 signature intact, the middle overwritten
+        f.seek(size // 3)
+        f.write(os.urandom(size // 3))
+    return cache
+
+
+def test_damaged_cache_is_one_line_with_a_rebuild_hint(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from reliability._helpers import fit_config
+
+    cache = _damaged_cache(tmp_path)
+    before = (cache / "episodes.h5").read_bytes()
+    for verb in ("info", "check"):
+        assert main(["data", verb, str(cache)]) == 1
+        cap = capsys.readouterr()
+        last = (cap.out + cap.err).strip().splitlines()[-1]
+        assert str(cache) in last and "delete its folder" in last and "Traceback" not in cap.err
+    assert main(["fit", "--config", str(fit_config(tmp_path, max_steps=2)), "--trainer.logger=false"]) == 1
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "delete its folder" in errors[0]
+    assert (cache / "episodes.h5").read_bytes() == before  # nothing the user had is modified
