@@ -87,11 +87,14 @@ def _checkpoints(run: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
-def _env_of(ckpt: Path) -> dict[str, Any]:
-    """The env spec a checkpoint was trained for (its datamodule state), else the default precision env."""
+def _read(ckpt: Path) -> dict[str, Any]:
     import torch
 
-    data = torch.load(ckpt, map_location="cpu", weights_only=True)
+    return torch.load(ckpt, map_location="cpu", weights_only=True)
+
+
+def _env_of(data: dict[str, Any]) -> dict[str, Any]:
+    """The env spec a loaded checkpoint was trained for (its datamodule state), else the default precision env."""
     for value in data.values():
         if isinstance(value, dict) and isinstance(value.get("eval_env"), dict):
             return dict(value["eval_env"])
@@ -113,15 +116,16 @@ def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
     for step, ckpt in _checkpoints(run):
         if args.steps and step not in args.steps:
             continue
-        env = {**_env_of(ckpt), **args.env_kwargs}
-        policy = None
+        policy = env = None
         for k in args.action_steps:
             out = run / "curve" / f"step{step:06d}_a{k}_seed{args.seed}_n{args.episodes}.json"
             if out.exists():
                 result = read_results(out)
             else:
-                if policy is None:
-                    policy = load(str(ckpt))
+                if policy is None:  # the checkpoint is read once, only when something is evaluated
+                    data = _read(ckpt)
+                    env = {**_env_of(data), **args.env_kwargs}
+                    policy = load(data)
                 policy.action_steps = min(k, policy.horizon)
                 result = evaluate(policy, env, episodes=args.episodes, seed=args.seed, progress=args.progress)
                 result.checkpoint = str(ckpt.resolve())
@@ -166,8 +170,9 @@ def probe(args: argparse.Namespace) -> int:
     names = ["dx", "dy", "dz", "dyaw"]
     for run in args.runs:
         for step, ckpt in _checkpoints(Path(run)):
-            env = _env_of(ckpt)
-            policy = load(str(ckpt))
+            data = _read(ckpt)
+            env = _env_of(data)
+            policy = load(data)
             dm = PrecisionDataModule(
                 num_demos=args.demos,
                 observe_target=bool(env.get("observe_target")),

@@ -218,15 +218,13 @@ def _config_preprocessor(config: str) -> Any:
     import yaml
 
     from fourierpc.cli import config_chain
-    from fourierpc.geometry import PointCloudPreprocessor
+    from fourierpc.data.real import default_preprocessor
 
     args: dict[str, Any] = {}
     for path in config_chain(config):
         doc = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
         args.update(((doc.get("data") or {}).get("init_args")) or {})
-    keys = ("max_depth", "crop_min", "crop_max", "table_height", "num_random", "voxel_size")
-    defaults = {"max_depth": 2.0, "num_random": 32768, "voxel_size": 0.01}
-    return PointCloudPreprocessor(**{k: args.get(k, defaults.get(k)) for k in keys})
+    return default_preprocessor(**args)
 
 
 def _check(path: Path, preprocessor: Any = None) -> int:

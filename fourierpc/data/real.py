@@ -37,6 +37,7 @@ Nothing in a source folder is ever modified: the converter and the datamodule on
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import shutil
@@ -813,9 +814,22 @@ def check_clouds(
     return problems
 
 
-def default_preprocessor() -> PointCloudPreprocessor:
-    """The preprocessing of a ``RealRobotDataModule`` with its default arguments (what ``data check`` uses)."""
-    return PointCloudPreprocessor(max_depth=2.0, num_random=32768, voxel_size=0.01)
+_PREPROCESS_ARGS = ("max_depth", "crop_min", "crop_max", "table_height", "num_random", "voxel_size")
+
+
+def default_preprocessor(**overrides: Any) -> PointCloudPreprocessor:
+    """The preprocessing a ``RealRobotDataModule`` builds, from its default arguments (what ``data check`` uses).
+
+    Args:
+        **overrides: Any of ``max_depth``, ``crop_min``, ``crop_max``, ``table_height``, ``num_random``,
+            ``voxel_size`` (e.g. a config's ``data.init_args``); other keys are ignored.
+
+    Returns:
+        The preprocessor.
+    """
+    params = inspect.signature(RealRobotDataModule.__init__).parameters
+    args = {k: overrides.get(k, params[k].default) for k in _PREPROCESS_ARGS}
+    return PointCloudPreprocessor(**args)
 
 
 def check_recording(

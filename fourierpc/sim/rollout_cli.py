@@ -143,14 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _load_policy(ckpt: str, device: str, weights_only: bool) -> tuple[Any, str | None]:
     """Build the deployable policy and its method label from a checkpoint."""
-    import torch
-
     from fourierpc.policy import load
 
     policy = load(ckpt, map_location=device, weights_only=weights_only)  # raises ValueError on a bad file
-    data = torch.load(ckpt, map_location="cpu", weights_only=weights_only)
-    hp = data.get("hyper_parameters", {}) if isinstance(data, Mapping) else {}
-    return policy, method_label(hp.get("encoder"))
+    return policy, method_label(policy.encoder)
 
 
 def rollout_main(argv: Sequence[str]) -> int:
