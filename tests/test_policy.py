@@ -280,3 +280,79 @@ def test_lognormal_noise_levels_follow_p_mean_and_p_std() -> None:
     assert (edm.p_mean, edm.p_std) == (0.5, 0.3)
     sig = edm.sample_sigma(20000, generator=torch.Generator().manual_seed(0))
     assert abs(float(sig.log().mean()) - 0.5) < 0.01 and abs(float(sig.log().std()) - 0.3) < 0.01
+
+
+def test_proprio_fourier_maps_raw_proprio_and_resolves_millimetres(tiny_batch) -> None:  # noqa: ANN001
+    batch = tiny_batch(num=3, horizon=4, proprio_dim=2)
+    plain, mapped = _policy(proprio_dim=2), _policy(proprio_dim=2, proprio_fourier=True)
+    assert plain.proprio_proj.in_features == 2 and not hasattr(plain, "proprio_features")
+    # standardised values beside the paper's 2 x 16 bands per coordinate
+    assert mapped.proprio_proj.in_features == 2 + 2 * 2 * 16
+    assert mapped.condition(batch["obs"], batch["goal"]).shape == plain.condition(batch["obs"], batch["goal"]).shape
+    assert mapped.loss(batch["obs"], batch["actions"], batch["goal"]).isfinite()
+    # a 1 mm move of the end effector changes the Fourier part by O(1) (2 cm band), the standardised part by 1e-3
+    p = torch.tensor([[0.100, -0.050], [0.101, -0.050]])
+    feats = mapped.proprio_features(p)
+    assert (feats[0] - feats[1]).abs().max() > 0.25
+    # old checkpoints (no proprio_fourier) build the plain token
+    assert (
+        Policy(TinyEncoder(), LearnedGoalEmbedding(list(GOALS), dim=16), action_dim=2, proprio_dim=2).proprio_fourier
+        is False
+    )
+
+
+def test_ego_frame_translates_cloud_and_target_by_the_end_effector(tiny_batch) -> None:  # noqa: ANN001
+    batch = tiny_batch(num=3, horizon=4, proprio_dim=5, target_dim=3)
+    pol = _policy(proprio_dim=5, target_dim=3, ego_frame=[0, 1, 2], ego_target_dims=2)
+    obs = batch["obs"]
+    ego = pol.to_ego_frame(obs)
+    torch.testing.assert_close(ego.points, obs.points - obs.proprio[:, None, :3])
+    torch.testing.assert_close(ego.target[:, :2], obs.target[:, :2] - obs.proprio[:, :2])
+    torch.testing.assert_close(ego.target[:, 2], obs.target[:, 2])  # not a position: left alone
+    # moving the whole scene and the end effector together leaves the policy's conditioning unchanged
+    shift = torch.tensor([0.05, -0.02, 0.01])
+    moved = obs.replace(
+        points=obs.points + shift,
+        proprio=torch.cat([obs.proprio[:, :3] + shift, obs.proprio[:, 3:]], -1),
+        target=torch.cat([obs.target[:, :2] + shift[:2], obs.target[:, 2:]], -1),
+    )
+    world = _policy(proprio_dim=5, target_dim=3)
+    pol.proprio_norm.set_stats(torch.zeros(5), torch.ones(5) * 1e6)  # make the proprio token ~shift-blind
+    world.proprio_norm.set_stats(torch.zeros(5), torch.ones(5) * 1e6)
+    pol.eval(), world.eval()
+    with torch.no_grad():
+        same = pol.condition(obs, batch["goal"]) - pol.condition(moved, batch["goal"])
+        diff = world.condition(obs, batch["goal"]) - world.condition(moved, batch["goal"])
+    assert same.abs().max() < 1e-4 < diff.abs().max()
+    with pytest.raises(ValueError, match="ego_frame must name 3 proprio entries"):
+        _policy(proprio_dim=2, ego_frame=[0, 1, 2])
+    with pytest.raises(ValueError, match="ego_target_dims"):
+        _policy(proprio_dim=5, target_dim=3, ego_target_dims=2)
+
+
+def test_ego_yaw_turns_cloud_target_and_actions_consistently(tiny_batch) -> None:  # noqa: ANN001
+    batch = tiny_batch(num=3, horizon=4, proprio_dim=5, target_dim=3)
+    yaw = torch.tensor([0.3, -1.0, 2.0])
+    proprio = torch.cat([batch["obs"].proprio[:, :3], torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]], -1)
+    obs = batch["obs"].replace(proprio=proprio)
+    pol = _policy(proprio_dim=5, target_dim=3, ego_frame=[0, 1, 2], ego_target_dims=2, ego_yaw=[3, 4],
+                  ego_target_yaw_dim=2)  # fmt: skip
+    ego = pol.to_ego_frame(obs)
+    rel = obs.points - proprio[:, None, :3]
+    # rotated by -yaw: the end effector's heading becomes the +x axis
+    c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
+    torch.testing.assert_close(ego.points[..., 0], c * rel[..., 0] + s * rel[..., 1])
+    torch.testing.assert_close(ego.points[..., 1], -s * rel[..., 0] + c * rel[..., 1])
+    torch.testing.assert_close(ego.points[..., 2], rel[..., 2])
+    torch.testing.assert_close(ego.target[:, 2], obs.target[:, 2] - yaw)
+    # a world-frame action pointing along the heading is +x in the ego frame, and the round trip is exact
+    actions = torch.zeros(3, 4, 2)
+    actions[..., 0], actions[..., 1] = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
+    turned = pol.actions_to_ego(actions, obs)
+    torch.testing.assert_close(turned[..., 0], torch.ones(3, 4))
+    torch.testing.assert_close(turned[..., 1], torch.zeros(3, 4), atol=1e-6, rtol=0)
+    torch.testing.assert_close(pol.actions_to_ego(turned, obs, inverse=True), actions)
+    assert pol.loss(obs, batch["actions"], batch["goal"]).isfinite()
+    assert pol.predict_action_chunk(obs, batch["goal"]).shape == (3, 4, 2)
+    with pytest.raises(ValueError, match="ego_yaw must name 2 proprio entries"):
+        _policy(proprio_dim=5, ego_yaw=[3, 4])

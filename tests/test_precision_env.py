@@ -279,6 +279,38 @@ def test_expert_succeeds_near_always_at_default_clearance(env: PrecisionEnv) -> 
     assert clean.success and not np.allclose(clean.actions[:5], results[0].actions[:5])
 
 
+def test_expert_records_clean_labels_at_perturbed_states(env: PrecisionEnv) -> None:
+    """DART-style demonstrations: the noise perturbs the executed action, the label is the noise-free one."""
+    expert, clean_expert = PrecisionExpert(), PrecisionExpert(noise=0.0)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    style = expert.begin(env, rng)
+    offsets, near = [], []
+    for _ in range(env.max_episode_steps):
+        gx, gy = env.scene.slot_world(env.scene.goal_index)
+        close = math.hypot(gx - env.state.x, gy - env.state.y) < 0.01 and env.state.z >= env.config.fixture_height
+        executed, label = expert.act_and_label(env, rng, style)
+        # the label is the noise-free expert's action at this very state (same style)
+        np.testing.assert_allclose(label, clean_expert.act_and_label(env, rng, style)[0], atol=1e-7)
+        offsets.append(float(np.abs(executed - label)[:2].max()))
+        if close:
+            near.append(offsets[-1])
+        if env.step(executed)[2]:
+            break
+    assert max(offsets) > 1e-3  # far from the slot the executed actions are perturbed by millimetres
+    # near the slot (but not inside it) the perturbation keeps a floor of near_noise x the far-field noise
+    assert near and min(near) > 0, "within 1 cm of the slot the expert is still perturbed (near_noise floor)"
+    executed_labels = run_expert(env, 5, PrecisionExpert(label="executed"), observe=False)
+    clean_labels = run_expert(env, 5, PrecisionExpert(), observe=False)
+    # same seed, same executed trajectory; only the recorded labels differ
+    assert len(executed_labels.actions) == len(clean_labels.actions)
+    assert not np.allclose(executed_labels.actions, clean_labels.actions)
+    with pytest.raises(ValueError, match="label must be"):
+        PrecisionExpert(label="noisy")
+    with pytest.raises(ValueError, match="near_noise"):
+        PrecisionExpert(near_noise=1.5)
+
+
 def test_expert_episode_records_observations(env: PrecisionEnv) -> None:
     ep = run_expert(env, 21)
     assert ep.success and len(ep.points) == len(ep.actions) == len(ep.proprio)

@@ -429,7 +429,9 @@ def policy_action_fn(policy: nn.Module, goal: Sequence[str] | str, seed: int = 0
 
         def f(obs: Observation) -> Tensor:
             gen = torch.Generator(device=obs.device).manual_seed(seed)
-            return policy.action_norm.unnormalize(policy.sample(obs, goal, generator=gen).float())
+            chunk = policy.action_norm.unnormalize(policy.sample(obs, goal, generator=gen).float())
+            to_world = getattr(policy, "actions_to_ego", None)
+            return to_world(chunk, obs, inverse=True) if to_world is not None else chunk
 
         return f
     if not hasattr(policy, "predict_action_chunk"):

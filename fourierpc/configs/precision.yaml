@@ -1,7 +1,11 @@
 # Built-in precision task (peg into a 4 mm-clearance slot): PointPatch + Fourier features, EDM policy, rollouts. README's main job.
+# The recipe is the one the learning-curve study measured (docs: guide/learning.md): the cloud in the end
+# effector's frame (ego_frame, ego_yaw), Fourier-mapped proprioception, DART-style demonstrations (the
+# data's default), no dropout, log-normal noise levels, lr 1e-3 with warm-up, 500 demos, a fixed step budget.
 seed_everything: 0
 trainer:
-  max_epochs: 20
+  max_epochs: -1
+  max_steps: 3000          # about 15 minutes with the demos and the final rollout on a free 2-core CPU
   default_root_dir: runs/precision
   accelerator: auto
   devices: 1
@@ -12,15 +16,15 @@ trainer:
     - class_path: RolloutCallback
       init_args:
         envs: [precision]
-        every_n_epochs: 10
-        episodes_per_task: 10
+        every_n_epochs: 0          # once, at fit end, on 50 fixed episodes (seeds 0-49)
+        episodes_per_task: 50
         seed: 0
         at_fit_end: true
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
         dirpath: ${....default_root_dir}/checkpoints   # = trainer.default_root_dir/checkpoints; `--ckpt_path last` resumes from it
         save_last: true
-        every_n_epochs: 10
+        every_n_train_steps: 1000
         save_top_k: -1
     - class_path: PreemptionCheckpoint        # SIGTERM (cluster pre-emption) saves preempted.ckpt, resumed exactly
       init_args:
@@ -45,18 +49,23 @@ model:
     embed_dim: 128        # the paper's 256 is precision_paper.yaml; 128 keeps the main job near 15 min on 2 CPU cores
     num_blocks: 4
     num_heads: 4
-    attn_dropout: 0.3
-    resid_dropout: 0.1
-    mlp_dropout: 0.1
+    attn_dropout: 0.0         # the paper's 0.3 / 0.1 / 0.1 keep yaw from being learned in a CPU budget
+    resid_dropout: 0.0
+    mlp_dropout: 0.0
+    noise_distribution: lognormal   # EDM's P_mean -1.2, P_std 1.2
+    proprio_fourier: true     # the peg pose through the paper's Fourier map too (same map as the cloud)
+    ego_frame: [0, 1, 2]      # proprio x, y, z: the cloud relative to the end effector ...
+    ego_yaw: [3, 4]           # ... turned with its yaw (proprio cos, sin); dx, dy predicted in that frame
     num_steps: 10
     sampler: ddim
-    lr: 1.0e-4
+    lr: 1.0e-3
+    warmup_steps: 200
     weight_decay: 0.05
     ema_decay: 0.995
 data:
   class_path: PrecisionDataModule
   init_args:
-    num_demos: 150
+    num_demos: 500
     clearance: 0.004
     horizon: 10
     history: 1

@@ -2,6 +2,7 @@
 # extends: precision_pcm.yaml
 model:
   init_args:
+    proprio_fourier: false   # no Fourier features anywhere in the baseline
     encoder:
       init_args:
         point_features:

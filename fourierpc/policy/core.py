@@ -17,6 +17,11 @@ __all__ = ["POLICY_ARGS", "ConcatEncoders", "Policy", "default_goal_encoder"]
 POLICY_ARGS = (
     "action_dim",
     "proprio_dim",
+    "proprio_fourier",
+    "ego_frame",
+    "ego_target_dims",
+    "ego_yaw",
+    "ego_target_yaw_dim",
     "target_dim",
     "horizon",
     "history",
@@ -39,6 +44,13 @@ POLICY_ARGS = (
     "cache_kv",
 )
 """Hyper-parameters of ``DiffusionPolicy`` that are passed on to ``Policy``."""
+
+
+def _rotate_xy(xy: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
+    """Rotate the first two coordinates of ``xy`` by the angle of ``(cos, sin)`` (broadcast over the rest)."""
+    x, y = xy[..., 0], xy[..., 1]
+    turned = torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
+    return torch.cat([turned, xy[..., 2:]], dim=-1) if xy.shape[-1] > 2 else turned
 
 
 def default_goal_encoder() -> nn.Module:
@@ -110,6 +122,24 @@ class Policy(nn.Module):
             (``None``: the whole chunk).
         cache_kv: Reuse the observation tokens' keys and values across denoising steps (not possible with
             ``attention="full"``, where it is ignored).
+        proprio_fourier: Also map the raw proprioception with the paper's Fourier features (L=16, 4 m .. 2 cm)
+            before the proprio token's linear layer (beside the standardised values). Positions in metres
+            then share the point cloud's representation, so the policy can compare the end-effector with
+            the scene at millimetre scale (see the docs page "Policies that learn").
+        ego_frame: Indices of the three proprioception entries that hold the end effector's ``x, y, z``
+            (e.g. ``[0, 1, 2]``). When set, the point cloud is expressed relative to the end effector (a
+            translation, axes kept) before the encoder sees it, so the scene's offset from the end effector,
+            which the action must undo, is read off the points directly. ``None``: the world frame.
+        ego_target_dims: With ``ego_frame``, how many leading ``obs.target`` coordinates are positions
+            (``x``, ``y`` and maybe ``z``) to express relative to the end effector too (0: none).
+        ego_yaw: Indices of the proprioception entries that hold ``cos`` and ``sin`` of the end effector's yaw
+            (e.g. ``[3, 4]``). With ``ego_frame``, the frame also turns with the end effector about the
+            vertical axis: the cloud (and target positions) are rotated by minus the yaw, and the first two
+            action dimensions (a planar translation, world frame in the data and the env) are predicted in
+            that frame and turned back before they leave the policy. A scene's yaw relative to the end
+            effector is then read off the points directly. ``None``: the axes stay the world's.
+        ego_target_yaw_dim: With ``ego_yaw``, the ``obs.target`` coordinate that holds a yaw angle (radians)
+            to express relative to the end effector's (``None``: none).
     """
 
     def __init__(
@@ -138,6 +168,11 @@ class Policy(nn.Module):
         sampler: str = "ddim",
         action_steps: int | None = None,
         cache_kv: bool = True,
+        proprio_fourier: bool = False,
+        ego_frame: Sequence[int] | None = None,
+        ego_target_dims: int = 0,
+        ego_yaw: Sequence[int] | None = None,
+        ego_target_yaw_dim: int | None = None,
     ) -> None:
         super().__init__()
         if action_dim < 1:
@@ -155,6 +190,36 @@ class Policy(nn.Module):
             raise ValueError(f"Policy: unknown sampler {sampler!r}; choose from {SAMPLERS}")
         if action_steps is not None and not 1 <= action_steps <= horizon:
             raise ValueError(f"Policy: action_steps must be in [1, horizon={horizon}], got {action_steps}")
+        if ego_frame is not None:
+            ego_frame = [int(i) for i in ego_frame]
+            if len(ego_frame) != 3 or not all(0 <= i < proprio_dim for i in ego_frame):
+                raise ValueError(
+                    f"Policy: ego_frame must name 3 proprio entries (x, y, z) below proprio_dim={proprio_dim}, "
+                    f"got {ego_frame}"
+                )
+        if not 0 <= ego_target_dims <= min(3, target_dim) or (ego_target_dims and ego_frame is None):
+            raise ValueError(
+                f"Policy: ego_target_dims must be in [0, min(3, target_dim={target_dim})] and needs ego_frame, "
+                f"got {ego_target_dims}"
+            )
+        if ego_yaw is not None:
+            ego_yaw = [int(i) for i in ego_yaw]
+            if ego_frame is None or len(ego_yaw) != 2 or not all(0 <= i < proprio_dim for i in ego_yaw):
+                raise ValueError(
+                    f"Policy: ego_yaw must name 2 proprio entries (cos, sin of the yaw) below "
+                    f"proprio_dim={proprio_dim} and needs ego_frame, got {ego_yaw}"
+                )
+            if action_dim < 2:
+                raise ValueError("Policy: ego_yaw turns the first two action dimensions; action_dim must be >= 2")
+        if ego_target_yaw_dim is not None and (ego_yaw is None or not 0 <= ego_target_yaw_dim < target_dim):
+            raise ValueError(
+                f"Policy: ego_target_yaw_dim must be a target coordinate below target_dim={target_dim} and needs "
+                f"ego_yaw, got {ego_target_yaw_dim}"
+            )
+        self.ego_frame = ego_frame
+        self.ego_target_dims = int(ego_target_dims)
+        self.ego_yaw = ego_yaw
+        self.ego_target_yaw_dim = ego_target_yaw_dim
         self.encoder = encoder
         self.goal_encoder = goal_encoder
         self.action_dim = action_dim
@@ -175,8 +240,13 @@ class Policy(nn.Module):
         if target_dim > 0:
             self.target_features = FourierFeatures(in_dim=target_dim)
             self.target_proj = nn.Linear(self.target_features.out_dim, embed_dim)
+        self.proprio_fourier = bool(proprio_fourier) and proprio_dim > 0
         if proprio_dim > 0:
-            self.proprio_proj = nn.Linear(proprio_dim, embed_dim)
+            width = proprio_dim
+            if self.proprio_fourier:
+                self.proprio_features = FourierFeatures(in_dim=proprio_dim, check_range=False)
+                width += self.proprio_features.out_dim
+            self.proprio_proj = nn.Linear(width, embed_dim)
             self.proprio_norm = StandardNormalizer(proprio_dim)
         self.action_norm = MinMaxNormalizer(action_dim)
         self.denoiser = TransformerDenoiser(
@@ -240,6 +310,8 @@ class Policy(nn.Module):
             raise ValueError(f"Policy: observation batch {obs.batch_size} is not a multiple of history={t}")
         b = obs.batch_size // t
         goals = self._goals(goal, b)
+        if self.ego_frame is not None:
+            obs = self.to_ego_frame(obs)
         tokens = self.encoder(obs)
         if tokens.ndim != 3 or tokens.shape[0] != b * t:
             raise ValueError(
@@ -258,9 +330,80 @@ class Policy(nn.Module):
             if obs.proprio is None or obs.proprio.shape[-1] != self.proprio_dim:
                 got = None if obs.proprio is None else tuple(obs.proprio.shape)
                 raise ValueError(f"Policy: obs.proprio must be [B*T, {self.proprio_dim}] (proprio_dim), got {got}")
-            p = self.proprio_norm.normalize(obs.proprio.float()).reshape(b, t, -1)
-            proprio = self.proprio_proj(p).to(tokens.dtype)
+            p = self.proprio_norm.normalize(obs.proprio.float())
+            if self.proprio_fourier:
+                p = torch.cat([p, self.proprio_features(obs.proprio.float())], dim=-1)
+            proprio = self.proprio_proj(p.reshape(b, t, -1)).to(tokens.dtype)
         return self.denoiser.prefix(g, tokens, proprio)
+
+    def to_ego_frame(self, obs: Observation) -> Observation:
+        """Express the cloud (and the first ``ego_target_dims`` target coordinates) relative to the end effector.
+
+        Args:
+            obs: Observation with ``proprio`` (leading ``B * history``).
+
+        Returns:
+            The translated observation (padding points move too; they stay masked by ``lengths``).
+
+        Raises:
+            ValueError: If ``obs.proprio`` is missing or too short.
+        """
+        if self.ego_frame is None:
+            return obs
+        if obs.proprio is None or obs.proprio.shape[-1] != self.proprio_dim:
+            got = None if obs.proprio is None else tuple(obs.proprio.shape)
+            raise ValueError(f"Policy: ego_frame needs obs.proprio [B*T, {self.proprio_dim}], got {got}")
+        origin = obs.proprio[:, self.ego_frame].to(obs.points.dtype)
+        points = obs.points - origin[:, None, :]
+        target = None if obs.target is None else obs.target.clone()
+        k = self.ego_target_dims
+        if k and target is not None:
+            target[:, :k] = target[:, :k] - origin[:, :k].to(target.dtype)
+        if self.ego_yaw is not None:
+            cos, sin = self._yaw(obs.proprio)
+            points = _rotate_xy(points, cos[:, None], -sin[:, None])
+            if target is not None and k >= 2:
+                target[:, :2] = _rotate_xy(target[:, :2], cos, -sin)
+            if target is not None and self.ego_target_yaw_dim is not None:
+                j = self.ego_target_yaw_dim
+                target[:, j] = target[:, j] - torch.atan2(sin, cos).to(target.dtype)
+        changes: dict[str, Tensor] = {"points": points}
+        if target is not None:
+            changes["target"] = target
+        return obs.replace(**changes)
+
+    def _yaw(self, proprio: Tensor) -> tuple[Tensor, Tensor]:
+        """``cos`` and ``sin`` of the end effector's yaw (normalised to the unit circle), ``[B*T]`` each."""
+        assert self.ego_yaw is not None
+        c, s = proprio[:, self.ego_yaw[0]].float(), proprio[:, self.ego_yaw[1]].float()
+        norm = torch.sqrt(c * c + s * s).clamp_min(1e-8)
+        return c / norm, s / norm
+
+    def actions_to_ego(self, actions: Tensor, obs: Observation, inverse: bool = False) -> Tensor:
+        """Turn raw action chunks between the world frame and the ego frame of ``ego_yaw``.
+
+        The frame is the end effector's at the chunk's current (last) observation frame; only the first two
+        action dimensions (a planar translation) turn. Without ``ego_yaw`` the chunks are returned as they are.
+
+        Args:
+            actions: Raw chunks ``[B, H, A]``.
+            obs: Their observations (leading ``B * history``, with ``proprio``).
+            inverse: ``False``: world to ego (for the training labels); ``True``: ego to world (for the
+                policy's output).
+
+        Returns:
+            The turned chunks ``[B, H, A]``.
+        """
+        if self.ego_yaw is None:
+            return actions
+        if obs.proprio is None:
+            raise ValueError("Policy: ego_yaw needs obs.proprio")
+        b = actions.shape[0]
+        cos, sin = self._yaw(obs.proprio.reshape(b, self.history, -1)[:, -1])
+        sin = sin if inverse else -sin
+        out = actions.clone()
+        out[..., :2] = _rotate_xy(actions[..., :2], cos[:, None].to(actions.dtype), sin[:, None].to(actions.dtype))
+        return out
 
     # ------------------------------------------------------------------ training
     def loss(
@@ -279,7 +422,7 @@ class Policy(nn.Module):
         """
         self._check_actions(actions)
         prefix = self.condition(obs, goal)
-        x0 = self.action_norm.normalize(actions.float()).to(prefix.dtype)
+        x0 = self.action_norm.normalize(self.actions_to_ego(actions.float(), obs)).to(prefix.dtype)
         return self.edm.loss(lambda x, c: self.denoiser(x, c, prefix), x0, generator=generator).mean()
 
     def _check_actions(self, actions: Tensor) -> None:
@@ -357,7 +500,7 @@ class Policy(nn.Module):
         with torch.inference_mode():
             gen = generator if generator is not None else self._generator
             chunk = self.sample(obs, goal, generator=gen)
-            return self.action_norm.unnormalize(chunk.float())
+            return self.actions_to_ego(self.action_norm.unnormalize(chunk.float()), obs, inverse=True)
 
     def reset(self, seed: int | None = None) -> None:
         """Forget queued actions and observation history (call at every episode start).

@@ -54,6 +54,14 @@ class DiffusionPolicy(pl.LightningModule):
         sampler: ``"ddim"``, ``"euler"`` or ``"heun"``.
         action_steps: Actions executed per chunk by ``select_action`` (``None``: all ``horizon``).
         cache_kv: Reuse the observation keys/values across denoising steps.
+        proprio_fourier: Map the raw proprioception with the paper's Fourier features too (beside the
+            standardised values) before the proprio token.
+        ego_frame: Proprio indices of the end effector's ``x, y, z``: the cloud is expressed relative to it
+            (``None``: world frame). See [`Policy`][fourierpc.policy.Policy].
+        ego_target_dims: Leading ``obs.target`` coordinates made relative to the end effector too.
+        ego_yaw: Proprio indices of ``cos`` and ``sin`` of the end effector's yaw: the ego frame turns with it
+            (cloud, target positions and the first two action dimensions). See [`Policy`][fourierpc.policy.Policy].
+        ego_target_yaw_dim: The ``obs.target`` coordinate holding a yaw to express relative to the end effector.
         lr: AdamW learning rate.
         betas: AdamW betas.
         weight_decay: AdamW weight decay (on weight matrices; not on biases, norms, embeddings).
@@ -89,6 +97,11 @@ class DiffusionPolicy(pl.LightningModule):
         sampler: str = "ddim",
         action_steps: int | None = None,
         cache_kv: bool = True,
+        proprio_fourier: bool = False,
+        ego_frame: list[int] | None = None,
+        ego_target_dims: int = 0,
+        ego_yaw: list[int] | None = None,
+        ego_target_yaw_dim: int | None = None,
         lr: float = 1e-4,
         betas: tuple[float, float] = (0.9, 0.9),
         weight_decay: float = 0.05,
@@ -189,6 +202,7 @@ class DiffusionPolicy(pl.LightningModule):
         gen = torch.Generator(device=actions.device).manual_seed(self.hparams.val_seed + batch_idx)
         loss = self.ema_model.loss(obs, actions, goal, generator=gen)
         chunk = self.ema_model.action_norm.unnormalize(self.ema_model.sample(obs, goal, generator=gen).float())
+        chunk = self.ema_model.actions_to_ego(chunk, obs, inverse=True)
         mse = (chunk - actions.float()).pow(2).mean()
         b = actions.shape[0]
         self.log("val/loss", loss, prog_bar=True, sync_dist=True, batch_size=b)

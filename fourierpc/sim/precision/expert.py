@@ -6,7 +6,12 @@ a fraction of the clearance, correcting its offset on the way down. It is closed
 the peg resting on the fixture top it keeps correcting until the peg drops in.
 
 Noise makes demonstrations diverse: each episode draws its own hover height and speed, and every action
-gets Gaussian noise that fades out near the slot (so the expert stays near 100% successful).
+gets Gaussian noise that fades out near the slot (so the expert stays near 100% successful) down to a floor
+(so demonstrations also show the peg a little off the slot, and how the expert corrects it).
+
+By default the noise only perturbs what is executed; the demonstration records the expert's noise-free
+action at the perturbed state (``label="clean"``, the idea of DART, Laskey et al. 2017): the labels are then a
+function of the state, and the perturbed states teach the policy to correct its own errors.
 """
 
 from __future__ import annotations
@@ -34,6 +39,15 @@ class PrecisionExpert:
         align_fraction: Descend into the slot only when the offset is below this fraction of the clearance.
         hover_range: Range of the per-episode hover height above the fixture top (m).
         speed_range: Range of the per-episode speed as a fraction of the per-step limit.
+        near_noise: Floor of the noise's fade near the slot (fraction of the far-field noise; 0: no noise
+            within a few millimetres of the slot). Inside the slot there is never noise.
+        label: ``"clean"`` records the noise-free action at each (perturbed) state; ``"executed"`` records
+            the noisy action that was executed (the behaviour before v0.3).
+        miss_prob: Fraction of episodes in which the executed actions first aim at a point ``miss_range``
+            off the slot and set the peg down on the fixture top there; from that resting state the expert
+            lifts and corrects. With ``label="clean"`` the labels always aim at the slot, so these episodes
+            teach recovery from a missed insertion, a state a policy reaches and a perfect expert never does.
+        miss_range: Range of that offset's length (m); its direction is uniform.
     """
 
     noise: float = 1.0
@@ -43,10 +57,23 @@ class PrecisionExpert:
     align_fraction: float = 0.2
     hover_range: tuple[float, float] = (0.015, 0.05)
     speed_range: tuple[float, float] = (0.6, 1.0)
+    near_noise: float = 0.3
+    label: str = "clean"
+    miss_prob: float = 0.0
+    miss_range: tuple[float, float] = (0.004, 0.012)
 
     def __post_init__(self) -> None:
         if self.noise < 0 or min(self.xy_noise, self.z_noise, self.yaw_noise) < 0:
             raise ValueError("PrecisionExpert: noise scales must be non-negative")
+        if not 0.0 <= self.near_noise <= 1.0:
+            raise ValueError(f"PrecisionExpert: near_noise must be in [0, 1], got {self.near_noise}")
+        if not 0.0 <= self.miss_prob <= 1.0 or not 0.0 < self.miss_range[0] <= self.miss_range[1]:
+            raise ValueError(
+                f"PrecisionExpert: need miss_prob in [0, 1] and 0 < miss_range[0] <= miss_range[1], "
+                f"got {self.miss_prob}, {self.miss_range}"
+            )
+        if self.label not in ("clean", "executed"):
+            raise ValueError(f"PrecisionExpert: label must be 'clean' or 'executed', got {self.label!r}")
         if not 0.0 < self.align_fraction < 0.5:
             raise ValueError(f"PrecisionExpert: align_fraction must be in (0, 0.5), got {self.align_fraction}")
 
@@ -62,23 +89,18 @@ class PrecisionExpert:
         """
         if self.noise == 0:
             return {"hover": float(np.mean(self.hover_range)), "speed": 1.0}
-        return {"hover": float(rng.uniform(*self.hover_range)), "speed": float(rng.uniform(*self.speed_range))}
+        style = {"hover": float(rng.uniform(*self.hover_range)), "speed": float(rng.uniform(*self.speed_range))}
+        if self.miss_prob > 0 and rng.uniform() < self.miss_prob:
+            angle, length = rng.uniform(0.0, 2 * math.pi), rng.uniform(*self.miss_range)
+            style.update(miss=1.0, miss_x=length * math.cos(angle), miss_y=length * math.sin(angle))
+        return style
 
-    def act(self, env: PrecisionEnv, rng: np.random.Generator, style: dict[str, float]) -> np.ndarray:
-        """The next action from the env's privileged state.
-
-        Args:
-            env: The env (its ``scene`` and ``state`` are read).
-            rng: Random generator of the noise.
-            style: From [`begin`][fourierpc.sim.precision.PrecisionExpert.begin].
-
-        Returns:
-            ``(dx, dy, dz, dyaw)`` float32, within the env's per-step limits.
-        """
+    def _rule(
+        self, env: PrecisionEnv, gx: float, gy: float, style: dict[str, float], aligned_override: bool
+    ) -> np.ndarray:
+        """The noise-free action towards the point ``(gx, gy)`` (unclipped in x, y; float64)."""
         cfg, scene, s = env.config, env.scene, env.state
-        if scene is None or s is None:
-            raise RuntimeError("PrecisionExpert.act called before env.reset()")
-        gx, gy = scene.slot_world(scene.goal_index)
+        assert scene is not None and s is not None
         # Nearest yaw congruent to the fixture's modulo 90 degrees.
         quarter = math.pi / 2
         dyaw = (scene.fixture_yaw - s.yaw + quarter / 2) % quarter - quarter / 2
@@ -87,6 +109,8 @@ class PrecisionExpert:
         top = cfg.fixture_height
         tol = self.align_fraction * cfg.clearance
         aligned = max(abs(ex), abs(ey)) < tol and abs(dyaw) < 0.02
+        if aligned_override:  # a deliberate miss: set down once over the (wrong) point, whatever the yaw
+            aligned = max(abs(ex), abs(ey)) < tol
         inside = s.z < top
         step, ystep = cfg.max_step * style["speed"], cfg.max_yaw_step * style["speed"]
         if inside or aligned:
@@ -100,15 +124,64 @@ class PrecisionExpert:
         a[:2] *= min(1.0, step / max(dist, 1e-12))
         a[2] = float(np.clip(a[2], -step, step))
         a[3] = float(np.clip(a[3], -ystep, ystep))
+        return a
+
+    def act(self, env: PrecisionEnv, rng: np.random.Generator, style: dict[str, float]) -> np.ndarray:
+        """The next action to execute from the env's privileged state (noise included).
+
+        Args:
+            env: The env (its ``scene`` and ``state`` are read).
+            rng: Random generator of the noise.
+            style: From [`begin`][fourierpc.sim.precision.PrecisionExpert.begin].
+
+        Returns:
+            ``(dx, dy, dz, dyaw)`` float32, within the env's per-step limits.
+        """
+        return self.act_and_label(env, rng, style)[0]
+
+    def act_and_label(
+        self, env: PrecisionEnv, rng: np.random.Generator, style: dict[str, float]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The action to execute and the action a demonstration records for the current state.
+
+        Args:
+            env: The env (its ``scene`` and ``state`` are read).
+            rng: Random generator of the noise.
+            style: From [`begin`][fourierpc.sim.precision.PrecisionExpert.begin].
+
+        Returns:
+            ``(executed, label)``, each ``(dx, dy, dz, dyaw)`` float32 within the per-step limits; ``label`` is
+            the noise-free action with ``label="clean"`` and ``executed`` itself otherwise.
+
+        Raises:
+            RuntimeError: If the env was not reset.
+        """
+        cfg, scene, s = env.config, env.scene, env.state
+        if scene is None or s is None:
+            raise RuntimeError("PrecisionExpert.act called before env.reset()")
+        gx, gy = scene.slot_world(scene.goal_index)
+        top = cfg.fixture_height
+        a = self._rule(env, gx, gy, style, aligned_override=False)
+        clean = a
+        if style.get("miss", 0.0) > 0:
+            if s.z <= top + 5e-4:
+                style["miss"] = 0.0  # set down on the fixture top: from here on the expert corrects
+            else:
+                a = self._rule(env, gx + style["miss_x"], gy + style["miss_y"], style, aligned_override=True)
+        dist = math.hypot(gx - s.x, gy - s.y)
+        inside = s.z < top
+        m, my = cfg.max_step, cfg.max_yaw_step
+        lo, hi = [-m, -m, -m, -my], [m, m, m, my]
+        clean = np.clip(clean, lo, hi).astype(np.float32)
         if self.noise > 0:
-            fade = min(1.0, dist / 0.03) if not inside else 0.0
-            a += (
+            fade = 0.0 if inside else max(min(1.0, dist / 0.03), self.near_noise)
+            a = a + (
                 rng.normal(0.0, 1.0, 4)
                 * self.noise
                 * np.array([self.xy_noise * fade, self.xy_noise * fade, self.z_noise * fade, self.yaw_noise * fade])
             )
-        m, my = cfg.max_step, cfg.max_yaw_step
-        return np.clip(a, [-m, -m, -m, -my], [m, m, m, my]).astype(np.float32)
+        executed = np.clip(a, lo, hi).astype(np.float32)
+        return executed, (clean if self.label == "clean" else executed)
 
 
 @dataclass
@@ -117,7 +190,8 @@ class ExpertEpisode:
 
     Attributes:
         points: Observed clouds, one ``[N_t, 3]`` float32 array per step (before each action).
-        actions: Executed actions ``[T, 4]`` float32.
+        actions: Recorded actions ``[T, 4]`` float32 (the expert's noise-free actions with
+            ``label="clean"``, else the executed ones).
         proprio: Proprioception before each action ``[T, 5]`` float32.
         goal: Goal text.
         success: Whether the episode ended in success.
@@ -161,8 +235,8 @@ def run_expert(
         if observe:
             points.append(obs.points[0].numpy().astype(np.float32, copy=False))
         proprio.append(env.proprio())
-        action = expert.act(env, rng, style)
-        actions.append(action)
+        action, label = expert.act_and_label(env, rng, style)
+        actions.append(label)
         if observe:
             obs, _, terminated, truncated, info = env.step(action)
         else:
