@@ -59,7 +59,7 @@ nav:
       - Deploy on a robot: guide/deploy.md
       - Data: guide/data.md
       - Built-in precision task: guide/precision-task.md
-      - Why policies do not learn yet: guide/learning.md
+      - Policies that learn: guide/learning.md
       - Simulation and rollouts: guide/simulation.md
       - Analysis and reports: guide/analysis.md
       - Performance: guide/performance.md

@@ -58,6 +58,7 @@ model:
     ego_yaw: [3, 4]           # ... turned with its yaw (proprio cos, sin); dx, dy predicted in that frame
     num_steps: 10
     sampler: ddim
+    action_steps: 1           # re-plan after every action (closed loop): 15/20 against 5/20 with the whole chunk of 10
     lr: 1.0e-3
     warmup_steps: 200
     weight_decay: 0.05
@@ -66,6 +67,7 @@ data:
   class_path: PrecisionDataModule
   init_args:
     num_demos: 500
+    miss_prob: 0.5           # half the demos set the peg down off the slot first, then recover (docs: learning.md)
     clearance: 0.004
     horizon: 10
     history: 1

@@ -85,6 +85,9 @@ class PrecisionDataModule(BaseDataModule):
         num_slots: Slots in the fixture (one goal text per slot).
         seed: Dataset seed (demonstration episode seeds derive from it).
         noise: Expert noise scale (0: noiseless, 1: default).
+        miss_prob: Fraction of demonstrations in which the expert first sets the peg down a few millimetres
+            off the slot and then recovers (labels always aim at the slot; see
+            [`PrecisionExpert`][fourierpc.sim.precision.PrecisionExpert]).
         voxel_size: Voxel size of the point-cloud preprocessing in metres.
         image_size: Depth camera resolution (square).
         max_episode_steps: Episode step limit (also used by evaluation).
@@ -122,6 +125,7 @@ class PrecisionDataModule(BaseDataModule):
         num_slots: int = 3,
         seed: int = 0,
         noise: float = 1.0,
+        miss_prob: float = 0.0,
         voxel_size: float = 0.005,
         image_size: int = 80,
         max_episode_steps: int = 80,
@@ -156,7 +160,7 @@ class PrecisionDataModule(BaseDataModule):
                 "observe_target": bool(observe_target),
             },
         )
-        self.expert = PrecisionExpert(noise=noise)
+        self.expert = PrecisionExpert(noise=noise, miss_prob=miss_prob)
         self.num_demos = int(num_demos)
         self.seed = int(seed)
         self.progress = progress
