@@ -44,23 +44,31 @@ def test_cache_is_built_stamped_and_reused(built: PrecisionDataModule) -> None:
     assert os.path.getmtime(os.path.join(built.cache_dir, "manifest.json")) == stamp
 
 
-def test_replaying_cached_actions_reproduces_the_episode(built: PrecisionDataModule) -> None:
+def test_replaying_the_expert_reproduces_the_cached_episode(built: PrecisionDataModule) -> None:
+    """Frames are what the env showed along the executed (perturbed) actions; labels are the clean ones."""
     cache = EpisodeCache(built.cache_dir)
     env = make_env(built.env_name, **built.eval_env_kwargs())
     for i in (0, 3):
         meta = cache.episode(i)["meta"]
         obs = env.reset(seed=meta["seed"], goal_index=meta["goal_index"])
         assert env.goal == cache.goals[i]
+        rng = np.random.default_rng([int(meta["seed"]), 0x5EED])  # run_expert's generator
+        style = built.expert.begin(env, rng)
         acts, prop = cache.actions(i), cache.proprio(i)
         info = {}
+        perturbed = 0
         for t in range(len(acts)):
             frame = cache.frame(i, t)
             assert np.abs(frame["proprio"] - obs.proprio[0].numpy()).max() < 1e-6
             assert frame["points"].shape == tuple(obs.points[0].shape)
             assert np.abs(frame["points"] - obs.points[0].numpy()).max() < 1e-4  # 0.1 mm quantisation
             assert np.allclose(prop[t], obs.proprio[0].numpy(), atol=1e-6)
-            obs, _, terminated, _, info = env.step(acts[t])
+            executed, label = built.expert.act_and_label(env, rng, style)
+            np.testing.assert_allclose(acts[t], label, atol=1e-7)
+            perturbed += int(not np.allclose(executed, label))
+            obs, _, terminated, _, info = env.step(executed)
         assert info["success"] and terminated
+        assert perturbed > 0  # DART-style: the executed actions carry the noise, the labels do not
 
 
 def test_batches_and_statistics(built: PrecisionDataModule) -> None:
