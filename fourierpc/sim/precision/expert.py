@@ -95,9 +95,7 @@ class PrecisionExpert:
             style.update(miss=1.0, miss_x=length * math.cos(angle), miss_y=length * math.sin(angle))
         return style
 
-    def _rule(
-        self, env: PrecisionEnv, gx: float, gy: float, style: dict[str, float], aligned_override: bool
-    ) -> np.ndarray:
+    def _rule(self, env: PrecisionEnv, gx: float, gy: float, style: dict[str, float], ignore_yaw: bool) -> np.ndarray:
         """The noise-free action towards the point ``(gx, gy)`` (unclipped in x, y; float64)."""
         cfg, scene, s = env.config, env.scene, env.state
         assert scene is not None and s is not None
@@ -109,7 +107,7 @@ class PrecisionExpert:
         top = cfg.fixture_height
         tol = self.align_fraction * cfg.clearance
         aligned = max(abs(ex), abs(ey)) < tol and abs(dyaw) < 0.02
-        if aligned_override:  # a deliberate miss: set down once over the (wrong) point, whatever the yaw
+        if ignore_yaw:  # a deliberate miss: set down once over the (wrong) point, whatever the yaw
             aligned = max(abs(ex), abs(ey)) < tol
         inside = s.z < top
         step, ystep = cfg.max_step * style["speed"], cfg.max_yaw_step * style["speed"]
@@ -161,13 +159,12 @@ class PrecisionExpert:
             raise RuntimeError("PrecisionExpert.act called before env.reset()")
         gx, gy = scene.slot_world(scene.goal_index)
         top = cfg.fixture_height
-        a = self._rule(env, gx, gy, style, aligned_override=False)
-        clean = a
-        if style.get("miss", 0.0) > 0:
+        clean = a = self._rule(env, gx, gy, style, ignore_yaw=False)
+        if style.get("miss", 0.0) > 0:  # style is per episode: the miss ends once the peg has been set down
             if s.z <= top + 5e-4:
                 style["miss"] = 0.0  # set down on the fixture top: from here on the expert corrects
             else:
-                a = self._rule(env, gx + style["miss_x"], gy + style["miss_y"], style, aligned_override=True)
+                a = self._rule(env, gx + style["miss_x"], gy + style["miss_y"], style, ignore_yaw=True)
         dist = math.hypot(gx - s.x, gy - s.y)
         inside = s.z < top
         m, my = cfg.max_step, cfg.max_yaw_step
