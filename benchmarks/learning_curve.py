@@ -5,8 +5,11 @@ steps, each rolled out on the same fixed evaluation episodes (seeds ``--seed`` .
 all below the demonstrations' 100000), at one or more ``action_steps`` (actions executed per predicted
 chunk before re-planning; an inference-time setting, so one training gives a curve per value).
 
-Three verbs (``probe`` correlates each checkpoint's denoiser estimate with the expert's actions per action
-dimension on validation frames, without rollouts: how much the policy has learned from its conditioning)::
+Four verbs (``probe`` correlates each checkpoint's denoiser estimate with the expert's actions per action
+dimension on validation frames, without rollouts: how much the policy has learned from its conditioning;
+``study`` evaluates groups of runs, one per training seed, with and without Fourier features, at several
+slot clearances and reports the bootstrap IQM: ``study --ff runs/curves/ff_s0 runs/curves/ff_s1 --noff
+runs/curves/noff_s0 runs/curves/noff_s1 --clearances 2 4 8 16 --figure docs/figures/precision_study.html``)::
 
     # train: a shipped config (plus any CLI overrides after --), checkpoints every 500 steps
     python benchmarks/learning_curve.py train --name default --config precision.yaml --max-steps 4000
@@ -118,7 +121,8 @@ def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
             continue
         policy = env = None
         for k in args.action_steps:
-            out = run / "curve" / f"step{step:06d}_a{k}_seed{args.seed}_n{args.episodes}.json"
+            tag = "".join(f"_{key}{value}" for key, value in sorted(args.env_kwargs.items()))
+            out = run / "curve" / f"step{step:06d}_a{k}_seed{args.seed}_n{args.episodes}{tag}.json"
             if out.exists():
                 result = read_results(out)
             else:
@@ -202,6 +206,102 @@ def probe(args: argparse.Namespace) -> int:
     return 0
 
 
+def study(args: argparse.Namespace) -> int:
+    """Fourier features against Cartesian input over training seeds and slot clearances (bootstrap IQM).
+
+    Every run of ``--ff`` and ``--noff`` (one folder per training seed) is evaluated at checkpoint ``--step``
+    on the same fixed episodes at every ``--clearances`` value (the policy was trained at 4 mm; the slot is
+    re-made at each clearance). Prints, per clearance, each group's success per seed, the bootstrap IQM with
+    its 95 % interval over seeds and episodes (the paper's protocol, one checkpoint per seed) and the
+    quartiles of the final distance; writes a JSON of every number and, with ``--figure``, a plotly figure
+    (IQM with intervals against clearance; final-distance distributions at each clearance).
+    """
+    import json
+
+    import numpy as np
+
+    from fourierpc.analysis.stats import bootstrap
+    from fourierpc.sim.results import read_results
+
+    groups = {"FF": [Path(r) for r in args.ff], "no FF": [Path(r) for r in args.noff]}
+    table: dict[str, Any] = {"step": args.step, "episodes": args.episodes, "seed": args.seed, "conditions": []}
+    for clearance in args.clearances:
+        ns = argparse.Namespace(
+            steps=[args.step], action_steps=[args.action_steps], episodes=args.episodes, seed=args.seed,
+            env_kwargs={} if clearance == 4 else {"clearance": clearance / 1000.0}, threads=args.threads,
+            progress=False,
+        )  # fmt: skip
+        row: dict[str, Any] = {"clearance_mm": clearance}
+        for name, runs in groups.items():
+            success, dist, per_seed = [], [], []
+            for run in runs:
+                evaluate_run(run, ns)
+                tag = "".join(f"_{k}{v}" for k, v in sorted(ns.env_kwargs.items()))
+                res = read_results(
+                    run
+                    / "curve"
+                    / f"step{args.step:06d}_a{args.action_steps}_seed{args.seed}_n{args.episodes}{tag}.json"
+                )
+                s = [float(e.success) for e in res.episodes]
+                success.append([s])
+                per_seed.append(int(sum(s)))
+                dist += [float(e.metrics["distance_mm"]) for e in res.episodes]
+            b = bootstrap(np.asarray(success), n_boot=args.boot)
+            q = np.percentile(dist, [25, 50, 75]).tolist()
+            row[name] = {"per_seed": per_seed, "iqm": b.iqm, "low": b.low, "high": b.high, "distance_mm": dist}
+            print(
+                f"clearance {clearance:4g} mm  {name:>5s}: seeds {per_seed} of {args.episodes}, IQM {100 * b.iqm:5.1f}% "
+                f"[{100 * b.low:5.1f}, {100 * b.high:5.1f}], final distance quartiles "
+                f"{q[0]:.1f} / {q[1]:.1f} / {q[2]:.1f} mm",
+                flush=True,
+            )
+        table["conditions"].append(row)
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(table, indent=1), encoding="utf-8")
+    print(f"wrote {args.json}")
+    if args.figure:
+        study_figure(table, args.figure)
+    return 0
+
+
+def study_figure(table: dict[str, Any], path: str) -> None:
+    """IQM success with 95 % intervals against clearance, and the final-distance distributions."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    fig = make_subplots(
+        rows=1, cols=2, subplot_titles=("success (bootstrap IQM, 95 % interval)", "final distance (mm)")
+    )
+    colours = {"FF": "#1f77b4", "no FF": "#ff7f0e"}
+    xs = [c["clearance_mm"] for c in table["conditions"]]
+    for name, colour in colours.items():
+        iqm = [c[name]["iqm"] for c in table["conditions"]]
+        hi = [c[name]["high"] - c[name]["iqm"] for c in table["conditions"]]
+        lo = [c[name]["iqm"] - c[name]["low"] for c in table["conditions"]]
+        fig.add_trace(
+            go.Scatter(
+                x=xs, y=iqm, name=name, legendgroup=name, line=dict(color=colour),
+                error_y=dict(type="data", array=hi, arrayminus=lo),
+            ),
+            1, 1,
+        )  # fmt: skip
+        for c in table["conditions"]:
+            fig.add_trace(
+                go.Box(
+                    x=[f"{c['clearance_mm']:g} mm"] * len(c[name]["distance_mm"]), y=c[name]["distance_mm"],
+                    name=name, legendgroup=name, showlegend=False, marker_color=colour, offsetgroup=name,
+                ),
+                1, 2,
+            )  # fmt: skip
+    fig.update_xaxes(title_text="slot clearance (mm)", type="log", row=1, col=1)
+    fig.update_yaxes(range=[0, 1.02], row=1, col=1)
+    fig.update_yaxes(type="log", row=1, col=2)
+    fig.update_layout(height=420, boxmode="group", margin=dict(l=40, r=10, t=40, b=40))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.write_html(path, include_plotlyjs="cdn", full_html=True)
+    print(f"wrote {path}")
+
+
 def figure(rows: list[dict[str, Any]], path: str) -> None:
     """Success rate and median final distance against optimiser step, one line per run and action_steps."""
     import plotly.graph_objects as go
@@ -259,7 +359,21 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--demos", type=int, default=150, help="num_demos of the data the frames come from")
     q.add_argument("--frames", type=int, default=512, help="validation frames")
     q.add_argument("--threads", type=int, default=None)
+    st = sub.add_parser("study", help="FF against no FF over training seeds and clearances (bootstrap IQM)")
+    st.add_argument("--ff", nargs="+", required=True, help="runs with Fourier features (one per training seed)")
+    st.add_argument("--noff", nargs="+", required=True, help="runs without (one per training seed)")
+    st.add_argument("--step", type=int, default=8000, help="checkpoint evaluated")
+    st.add_argument("--clearances", type=float, nargs="+", default=[2, 4, 8, 16], help="slot clearances (mm)")
+    st.add_argument("--episodes", type=int, default=50)
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--action-steps", type=int, default=1)
+    st.add_argument("--boot", type=int, default=50_000, help="simulated experiments of the bootstrap")
+    st.add_argument("--threads", type=int, default=None)
+    st.add_argument("--json", default="runs/curves/study.json")
+    st.add_argument("--figure", default=None)
     args = p.parse_args(argv)
+    if args.verb == "study":
+        return study(args)
     if args.verb == "train":
         return train(args)
     if args.verb == "probe":

@@ -52,10 +52,9 @@ def test_precision_configs_train_one_batch(config, tmp_path_factory, monkeypatch
 
 @pytest.mark.parametrize("config", ["maniskill.yaml", "maniskill_quick.yaml"])
 def test_maniskill_configs_train_one_batch(config, tmp_path, monkeypatch):
-    from test_data_maniskill import _write_replay
+    from test_data_maniskill import write_task_replays
 
-    path = tmp_path / "traj.h5"
-    _write_replay(path, num_eps=2)
+    write_task_replays(tmp_path / "demos")  # the four tasks, where `fourierpc demos maniskill --env all` puts them
     monkeypatch.chdir(tmp_path)
     args = [
         "fit",
@@ -65,7 +64,7 @@ def test_maniskill_configs_train_one_batch(config, tmp_path, monkeypatch):
         *TINY_TRAINER,
         *_encoder_args("maniskill"),
         "--model.init_args.goal_encoder=LearnedGoalEmbedding",
-        f"--data.init_args.paths=[{path}]",
+        f"--data.init_args.root={tmp_path / 'demos'}",
         f"--data.init_args.cache_dir={tmp_path / 'cache'}",
         "--data.init_args.batch_size=4",
         "--data.init_args.num_workers=0",
@@ -73,21 +72,23 @@ def test_maniskill_configs_train_one_batch(config, tmp_path, monkeypatch):
     assert main(args) is None
 
 
-def test_robocasa_config_trains_one_batch(tmp_path, monkeypatch):
-    from test_data_robocasa import _write
+@pytest.mark.parametrize("config", ["robocasa.yaml", "robocasa_8.yaml"])
+def test_robocasa_configs_train_one_batch(config, tmp_path, monkeypatch):
+    from test_data_robocasa import write_task_demos
 
-    path = tmp_path / "demo.hdf5"
-    _write(path, with_depth=True)
+    from fourierpc.sim.robosuite import ROBOCASA_TASKS
+
+    write_task_demos(tmp_path / "demos", ROBOCASA_TASKS)  # tiny files with depth, where `tasks` looks
     monkeypatch.chdir(tmp_path)
     args = [
         "fit",
         "--config",
-        "robocasa.yaml",
+        config,
         *TINY_MODEL,
         *TINY_TRAINER,
         *_encoder_args("robocasa"),
         "--model.init_args.goal_encoder=LearnedGoalEmbedding",
-        f"--data.init_args.paths=[{path}]",
+        f"--data.init_args.root={tmp_path / 'demos'}",
         f"--data.init_args.cache_dir={tmp_path / 'cache'}",
         "--data.init_args.batch_size=2",
         "--data.init_args.num_workers=0",
@@ -97,7 +98,13 @@ def test_robocasa_config_trains_one_batch(tmp_path, monkeypatch):
 
 def test_every_shipped_run_config_is_covered():
     # each has a test above
-    covered = set(PRECISION) | {"maniskill.yaml", "maniskill_quick.yaml", "robocasa.yaml", "real.yaml"}
+    covered = set(PRECISION) | {
+        "maniskill.yaml",
+        "maniskill_quick.yaml",
+        "robocasa.yaml",
+        "robocasa_8.yaml",
+        "real.yaml",
+    }
     runnable = {c for c in list_configs() if not c.startswith("encoders/")}
     assert runnable <= covered, runnable - covered
 
@@ -120,3 +127,45 @@ def test_real_config_trains_one_batch(tmp_path, monkeypatch):
         "--data.init_args.num_workers=0",
     ]
     assert main(args) is None
+
+
+def _task_of(spec) -> str:
+    """The task an env spec evaluates: ``env_id`` (ManiSkill), ``env_name`` (robosuite, RoboCasa) or the name."""
+    if isinstance(spec, str):
+        return spec
+    return str(spec.get("env_id") or spec.get("env_name") or spec["name"])
+
+
+@pytest.mark.parametrize("config", sorted(c for c in list_configs() if not c.startswith("encoders/")))
+def test_every_shipped_config_evaluates_the_tasks_it_trains_on(config, tmp_path, monkeypatch):
+    """The set of tasks a config's rollouts evaluate equals the set its data trains on (issue: paper runs)."""
+    from fourierpc.callbacks import RolloutCallback
+    from fourierpc.cli import FourierCLI
+
+    monkeypatch.chdir(tmp_path)
+    args = ["--config", config, "--model.init_args.goal_encoder=LearnedGoalEmbedding"]
+    if config == "real.yaml":
+        from test_data_real import make_folder
+
+        args.append(f"--data.init_args.recording_dir={make_folder(tmp_path / 'rec', episodes=1, frames=2)}")
+    elif config.startswith("maniskill"):  # tiny demos where the config looks (its default root)
+        from test_data_maniskill import write_task_replays
+
+        write_task_replays(tmp_path / "data" / "maniskill", num_eps=1)
+    elif config.startswith("robocasa"):
+        from test_data_robocasa import write_task_demos
+
+        from fourierpc.sim.robosuite import ROBOCASA_TASKS
+
+        write_task_demos(tmp_path / "data" / "robocasa", ROBOCASA_TASKS)
+    cli = FourierCLI(args, run=False)
+    dm = cli.datamodule
+    rollouts = [c for c in cli.trainer.callbacks if isinstance(c, RolloutCallback)]
+    if not hasattr(dm, "train_tasks"):  # a real-robot recording: nothing to simulate
+        assert not rollouts, f"{config}: rollouts without a simulator for the data"
+        return
+    trained = set(dm.train_tasks())
+    assert rollouts, f"{config}: no RolloutCallback"
+    for cb in rollouts:
+        specs = cb.envs if cb.envs else dm.eval_envs()  # envs: null takes the datamodule's tasks
+        assert {_task_of(s) for s in specs} == trained, config

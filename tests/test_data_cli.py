@@ -8,7 +8,7 @@ import pytest
 from test_data_real import make_folder
 
 from fourierpc.cli import COMMANDS, main
-from fourierpc.data import Episode, EpisodeWriter
+from fourierpc.data import Episode, EpisodeCache, EpisodeWriter
 
 
 @pytest.fixture
@@ -34,6 +34,9 @@ def test_info_cache(cache: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert "'stack cup 0': 1 episodes" in out and "drawer: 1 episodes" in out and "stack: 1 episodes" in out
     assert "action[0]: [0, 2]" in out and "action[1]: [-1, 3]" in out
     assert "cloud sizes: min 80, median 110, mean 150, max 300" in out
+    extents = EpisodeCache(cache).extent()
+    assert "point extents (m, world frame):" in out
+    assert f"x: {extents[0][0]:+.4f} .. {extents[1][0]:+.4f}" in out and -0.4 <= extents[0][0] < extents[1][0] <= 0.4
 
 
 def test_info_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -52,7 +52,7 @@ def test_depth_frame_matches_pinhole_reference() -> None:
     np.testing.assert_allclose(d.numpy(), z.reshape(-1)[valid], atol=1e-6)
 
 
-def _write_replay(path, num_eps: int = 2, t_len: int = 5) -> None:
+def _write_replay(path, num_eps: int = 2, t_len: int = 5, env_id: str = "PushCube-v1") -> None:
     _, extr = _camera()
     rng = np.random.default_rng(2)
     eps = []
@@ -72,8 +72,20 @@ def _write_replay(path, num_eps: int = 2, t_len: int = 5) -> None:
             g["obs/extra/tcp_pose"] = rng.normal(size=(t_len + 1, 7)).astype(np.float32)
             g["env_states/actors/goal_region"] = rng.normal(size=(t_len + 1, 13)).astype(np.float32)
             eps.append({"episode_id": e, "episode_seed": 10 + e, "success": True})
-    meta = {"env_info": {"env_id": "PushCube-v1", "env_kwargs": {}}, "episodes": eps}
+    meta = {"env_info": {"env_id": env_id, "env_kwargs": {}}, "episodes": eps}
     path.with_suffix(".json").write_text(json.dumps(meta))
+
+
+def write_task_replays(root, tasks=None, num_eps: int = 2) -> list[str]:
+    """Tiny replays where ``fourierpc demos maniskill --out root`` puts each task's (``demo_path``)."""
+    from fourierpc.sim.maniskill import PAPER_TASKS, demo_path
+
+    tasks = list(tasks or PAPER_TASKS)
+    for env_id in tasks:
+        path = demo_path(root, env_id)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_replay(path, num_eps=num_eps, env_id=env_id)
+    return tasks
 
 
 def test_datamodule_builds_cache_from_replay_layout(tmp_path) -> None:
@@ -121,18 +133,58 @@ def test_datamodule_reports_bad_files(tmp_path) -> None:
 def test_shipped_config_parses_with_paper_settings(tmp_path) -> None:
     from fourierpc.cli import FourierCLI
 
-    path = tmp_path / "traj.h5"
-    _write_replay(path, num_eps=1)
+    tasks = write_task_replays(tmp_path / "demos", num_eps=1)
     args = [
         "--config",
         "maniskill.yaml",
-        f"--data.init_args.paths=[{path}]",
+        f"--data.init_args.root={tmp_path / 'demos'}",
         f"--data.init_args.cache_dir={tmp_path}/c",
     ]
     cli = FourierCLI(args, run=False)
     dm = cli.datamodule
+    assert dm.train_tasks() == tasks == ["PullCube-v1", "PushCube-v1", "PokeCube-v1", "RollBall-v1"]
+    assert dm.proprio_keys == () and dm.proprio_dim == 0  # the paper's policies see no proprioception
+    assert cli.model.hparams["action_steps"] == 1
     assert type(dm).__name__ == "ManiSkillDataModule" and dm.horizon == 10 and dm.history == 1
     assert dm.num_demos == 500 and dm.preprocessor.params()["table_height"] == 0.0
     assert dm.preprocessor.max_depth == 2.0 and dm.train_transform.sigma_max == 0.005
     assert cli.trainer.max_epochs == 150 and cli.model.hparams["target_dim"] == 3
     assert cli.model.hparams["goal_encoder"]["class_path"].endswith("CLIPGoalEncoder")
+
+
+def test_tasks_drive_paths_and_eval_envs_and_proprio_can_be_off(tmp_path) -> None:
+    tasks = write_task_replays(tmp_path, ["PushCube-v1", "RollBall-v1"])
+    dm = ManiSkillDataModule(tasks=tasks, root=str(tmp_path), num_workers=0, batch_size=2, proprio_keys=[])
+    assert dm.cache_dir == str(tmp_path / "cache")
+    assert [e["env_id"] for e in dm.eval_envs()] == tasks and all(e["proprio_keys"] == [] for e in dm.eval_envs())
+    assert (dm.action_dim, dm.proprio_dim, dm.target_dim) == (4, 0, 3)
+    dm.prepare_data()
+    dm.setup()
+    assert sorted(set(dm.cache.tasks)) == sorted(tasks) and dm.cache.proprio_dim == 0
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["obs"].proprio is None and batch["obs"].target is not None
+    # the same files named by path: the tasks come from the sidecars
+    by_path = ManiSkillDataModule(paths=dm.paths, cache_dir=str(tmp_path / "c2"), num_workers=0)
+    assert by_path.train_tasks() == tasks and by_path.proprio_dim == 16  # proprioception on (the default)
+    with pytest.raises(ValueError, match="either paths"):
+        ManiSkillDataModule(paths=dm.paths, tasks=tasks)
+    with pytest.raises(ValueError, match="twice"):
+        ManiSkillDataModule(tasks=["PushCube-v1", "PushCube-v1"], root=str(tmp_path))
+
+
+def test_demo_paths_and_multi_task_demo_arguments(tmp_path, capsys) -> None:
+    from fourierpc.sim.maniskill import PAPER_TASKS, demo_path, maniskill_demos_main
+
+    assert PAPER_TASKS == ("PullCube-v1", "PushCube-v1", "PokeCube-v1", "RollBall-v1")
+    assert demo_path(tmp_path, "PushCube-v1") == (
+        tmp_path / "PushCube-v1" / "motionplanning" / "trajectory.pointcloud.pd_ee_delta_pos.physx_cpu.h5"
+    )
+    assert demo_path(tmp_path, "RollBall-v1").parent == tmp_path / "RollBall-v1" / "scripted"
+    for argv, message in (
+        (["--env", "all", "--cache-dir", str(tmp_path / "c")], "--cache-dir names one task"),
+        (["--env", " , "], "--env"),
+        (["--env", "all", "--num", "0"], "--num must be >= 1"),
+    ):
+        with pytest.raises(SystemExit) as err:
+            maniskill_demos_main(argv)
+        assert err.value.code == 2 and message in capsys.readouterr().err

@@ -360,7 +360,15 @@ def test_shipped_real_config_parses_with_paper_settings(tmp_path: Path, monkeypa
     assert dm.preprocessor.voxel_size == 0.01 and dm.preprocessor.crop_min is not None
     assert type(dm.train_transform).__name__ == "VariableJitter" and dm.train_transform.sigma_max == 0.001
     assert dm.horizon == model.hparams.horizon == 20 and dm.history == model.hparams.history == 1
-    assert model.hparams.action_dim == 7 and model.hparams.proprio_dim == 8  # linked from the recording
+    assert model.hparams.action_dim == 7  # linked from the recording
+    assert model.hparams.proprio_dim == 0 and not dm.use_states  # the paper's policies see no proprioception
+    assert model.hparams.action_steps == 1 and dm.train_transform.distribution == "uniform"
+    on = RealRobotDataModule(str(rec), cache_dir=str(tmp_path / "c_on"), num_workers=0)
+    off = RealRobotDataModule(str(rec), cache_dir=str(tmp_path / "c_off"), num_workers=0, use_states=False)
+    assert (on.proprio_dim, off.proprio_dim) == (8, 0)
+    off.prepare_data()
+    off.setup()
+    assert off.cache.proprio_dim == 0 and next(iter(off.train_dataloader()))["obs"].proprio is None
     enc = model.model.encoder
     assert type(enc).__name__ == "MultiModal"
     assert [type(e).__name__ for e in enc.encoders] == ["PointPatch", "RGB"]

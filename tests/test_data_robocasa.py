@@ -13,7 +13,7 @@ from fourierpc.data.robocasa import RoboCasaDataModule, demo_names, has_depth
 CAMS = ("robot0_agentview_left", "robot0_agentview_right", "robot0_eye_in_hand")
 
 
-def _write(path, with_depth: bool = True, t_len: int = 4) -> None:
+def _write(path, with_depth: bool = True, t_len: int = 4, env_name: str = "TurnOnStove") -> None:
     k = np.array([[40.0, 0, 16], [0, 40.0, 16], [0, 0, 1]], np.float32)
     t = np.eye(4, dtype=np.float32)
     t[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]
@@ -21,7 +21,7 @@ def _write(path, with_depth: bool = True, t_len: int = 4) -> None:
     rng = np.random.default_rng(0)
     with h5py.File(path, "w") as f:
         data = f.create_group("data")
-        data.attrs["env_args"] = json.dumps({"env_name": "TurnOnStove", "type": 1, "env_kwargs": {"layout_ids": 1}})
+        data.attrs["env_args"] = json.dumps({"env_name": env_name, "type": 1, "env_kwargs": {"layout_ids": 1}})
         for d in range(2):
             g = data.create_group(f"demo_{d}")
             g["actions"] = rng.uniform(-1, 1, (t_len, 12))
@@ -77,14 +77,54 @@ def test_filter_key_and_errors(tmp_path) -> None:
         RoboCasaDataModule(paths=[str(bad)], cache_dir=str(tmp_path / "c3")).prepare_data()
 
 
+def write_task_demos(root, tasks) -> list[str]:
+    """Tiny demo files (with depth) at ``<root>/<task>/demo.hdf5``, the layout ``tasks`` reads."""
+    for task in tasks:
+        (root / task).mkdir(parents=True, exist_ok=True)
+        _write(root / task / "demo.hdf5", env_name=task)
+    return list(tasks)
+
+
 def test_shipped_config_parses_with_paper_settings(tmp_path) -> None:
     from fourierpc.cli import FourierCLI
+    from fourierpc.sim.robosuite import ROBOCASA_TASKS
 
-    path = tmp_path / "demo.hdf5"
-    _write(path)
-    args = ["--config", "robocasa.yaml", f"--data.init_args.paths=[{path}]", f"--data.init_args.cache_dir={tmp_path}/c"]
+    write_task_demos(tmp_path / "demos", ROBOCASA_TASKS)
+    args = ["--config", "robocasa.yaml", f"--data.init_args.root={tmp_path / 'demos'}",
+            f"--data.init_args.cache_dir={tmp_path}/c"]  # fmt: skip
     cli = FourierCLI(args, run=False)
     dm = cli.datamodule
     assert type(dm).__name__ == "RoboCasaDataModule" and dm.horizon == 20 and dm.num_demos == 50
     assert dm.cameras == CAMS and dm.preprocessor.max_depth == 10.0 and dm.train_transform.sigma_max == 0.002
-    assert cli.trainer.max_epochs == 50 and dm.action_dim == 7
+    assert dm.train_transform.distribution == "uniform"  # the paper's VariableJitter
+    assert dm.preprocessor.params()["crop_min"] is None  # no crop, as in the paper
+    assert cli.trainer.max_epochs == 50 and dm.action_dim == 7 and dm.camera_size == 224
+    assert dm.train_tasks() == list(ROBOCASA_TASKS) and len(ROBOCASA_TASKS) == 16
+    assert dm.proprio_dim == 0 and cli.model.hparams["action_steps"] == 1
+    specs = dm.eval_envs()
+    assert [s["env_name"] for s in specs] == list(ROBOCASA_TASKS)
+    assert all(s["name"] == "robocasa" and s["proprio_keys"] == [] and s["camera_size"] == 224 for s in specs)
+
+
+def test_paper_goal_texts_and_dynamic_goals(tmp_path) -> None:
+    from fourierpc.sim.robosuite import ROBOCASA_GOALS, robocasa_goal
+
+    assert robocasa_goal("CloseDrawer", "close the left drawer") == "Close a drawer."
+    assert robocasa_goal("TurnOnStove", "turn on the front left burner") == "turn on the front left burner"
+    assert robocasa_goal("CloseDrawer", "close the left drawer", source="episode") == "close the left drawer"
+    assert robocasa_goal("Lift", "Lift the cube.") == "Lift the cube."
+    tasks = write_task_demos(tmp_path, ["CloseDrawer", "TurnOnStove"])
+    dm = RoboCasaDataModule(tasks=tasks, root=str(tmp_path), num_workers=0, batch_size=2, proprio_keys=[])
+    assert (dm.action_dim, dm.proprio_dim) == (7, 0)
+    dm.prepare_data()
+    dm.setup()
+    by_task = {}
+    for i in range(dm.cache.num_episodes):
+        by_task.setdefault(dm.cache.tasks[i], set()).add(dm.cache.goals[i])
+    assert by_task["CloseDrawer"] == {ROBOCASA_GOALS["CloseDrawer"]}  # the paper's table text
+    assert by_task["TurnOnStove"] == {"turn on burner 0", "turn on burner 1"}  # varies per episode: kept
+    assert next(iter(dm.train_dataloader()))["obs"].proprio is None
+    with pytest.raises(ValueError, match="either paths"):
+        RoboCasaDataModule()
+    with pytest.raises(ValueError, match="goal_source"):
+        RoboCasaDataModule(tasks=tasks, root=str(tmp_path), goal_source="nope")

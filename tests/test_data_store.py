@@ -78,7 +78,7 @@ def test_optional_fields_absent(tmp_path: Path) -> None:
 
 
 def test_compact_and_compressed(tmp_path: Path) -> None:
-    # a smooth (realistic) cloud compresses; int16 storage is half of float32 before compression
+    # a smooth (realistic) cloud compresses: int32 steps of 0.1 mm with byte shuffling take less than raw int16
     t, n = 10, 20000
     grid = np.stack(np.meshgrid(np.linspace(0, 0.5, 200), np.linspace(0, 0.5, 100), [0.8]), -1).reshape(-1, 3)
     ep = Episode(points=[grid.astype(np.float32)] * t, actions=np.zeros((t, 2), np.float32))
@@ -88,7 +88,7 @@ def test_compact_and_compressed(tmp_path: Path) -> None:
 
 
 def test_out_of_range_point_errors_with_episode_and_frame(tmp_path: Path) -> None:
-    pts = [np.zeros((4, 3), np.float32), np.array([[0, 0, 3.5]], np.float32)]
+    pts = [np.zeros((4, 3), np.float32), np.array([[0, 0, 3.5e5]], np.float32)]
     ep = Episode(points=pts, actions=np.zeros((2, 1), np.float32))
     with pytest.raises(ValueError, match=r"episode 0 .*frame 1.*'points'.*outside"):
         write(tmp_path / "c", [ep])
@@ -197,3 +197,55 @@ def test_no_pickle_in_cache(tmp_path: Path) -> None:
         kinds = set()
         f.visititems(lambda _, obj: kinds.add(obj.dtype.kind) if isinstance(obj, h5py.Dataset) else None)
     assert kinds <= {"i", "u", "f"}  # plain numeric arrays only (no object / opaque data)
+
+
+def test_points_far_from_the_origin_round_trip_within_a_tenth_of_a_millimetre(tmp_path: Path) -> None:
+    """Format v2 stores int32 steps: a kitchen-sized scene (points past +-3.2767 m, the old int16 limit) is
+    neither cropped nor coarsened, and the manifest records the extents."""
+    rng = np.random.default_rng(0)
+    pts = (rng.uniform(-1.0, 1.0, (500, 3)) * np.array([7.5, 4.2, 1.3]) + np.array([2.0, -1.0, 1.0])).astype(np.float64)
+    pts[0] = [-5.5, 5.1234, 3.3001]
+    ep = Episode(points=[pts.astype(np.float32)], actions=np.zeros((1, 2), np.float32))
+    write(tmp_path / "c", [ep])
+    cache = EpisodeCache(tmp_path / "c")
+    back = cache.frame(0, 0)["points"]
+    assert back.shape == pts.shape
+    assert np.abs(back.astype(np.float64) - pts.astype(np.float32)).max() <= 0.5e-4 + 1e-6
+    lo, hi = cache.extent()
+    np.testing.assert_allclose(lo, pts.astype(np.float32).min(0), atol=1e-4)
+    np.testing.assert_allclose(hi, pts.astype(np.float32).max(0), atol=1e-4)
+    assert hi[0] > 3.3 and lo[0] < -3.3
+
+
+def test_a_cache_of_the_old_format_is_rebuilt_with_a_message(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+
+    from fourierpc.data.base import BaseDataModule
+
+    class _Source(BaseDataModule):
+        built = 0
+
+        def cache_params(self) -> dict:
+            return {"source": "old-format-test"}
+
+        def build_cache(self, writer: EpisodeWriter) -> None:
+            type(self).built += 1
+            writer.add(Episode(points=[np.full((3, 3), 5.0, np.float32)], actions=np.zeros((1, 2), np.float32)))
+
+    root = tmp_path / "cache"
+    dm = _Source(str(root), num_workers=0)
+    dm.prepare_data()
+    assert _Source.built == 1
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["format"] = "fourierpc-cache-v1"  # what an older fourierpc wrote (int16 points)
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    assert "format 'fourierpc-cache-v1' is not 'fourierpc-cache-v2'" in EpisodeCache.invalid_reason(root)
+    with pytest.raises(CorruptCacheError, match="fourierpc-cache-v1"):
+        EpisodeCache(root)  # never read with the new layout
+    with caplog.at_level(logging.INFO):
+        dm.prepare_data()
+    assert _Source.built == 2
+    assert "Rebuilding the episode cache" in caplog.text and "fourierpc-cache-v1" in caplog.text
+    assert np.allclose(EpisodeCache(root).frame(0, 0)["points"], 5.0)
+    dm.prepare_data()  # valid now: not rebuilt again
+    assert _Source.built == 2

@@ -92,6 +92,10 @@ def test_stamp_and_default_folder_follow_parameters(monkeypatch, tmp_path) -> No
     assert len({a.cache_dir, b.cache_dir, c.cache_dir}) == 3
     assert a.cache_dir == PrecisionDataModule(num_demos=10).cache_dir
     assert b.eval_env_kwargs()["clearance"] == 0.01
+    d = PrecisionDataModule(num_demos=10, miss_prob=0.5, miss_range=[0.002, 0.008])  # a list, as YAML gives it
+    assert d.expert.miss_range == (0.002, 0.008) and d.expert.miss_prob == 0.5
+    assert d.cache_dir != PrecisionDataModule(num_demos=10, miss_prob=0.5).cache_dir  # the expert is stamped
+    assert d.eval_envs() == [{"name": "precision", **d.eval_env_kwargs()}] and d.train_tasks() == ["precision"]
     with pytest.raises(ValueError, match="unknown keys"):
         PrecisionDataModule(env_overrides={"nope": 1})
 

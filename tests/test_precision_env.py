@@ -311,19 +311,25 @@ def test_expert_records_clean_labels_at_perturbed_states(env: PrecisionEnv) -> N
         PrecisionExpert(near_noise=1.5)
 
 
-def test_expert_misses_on_purpose_then_recovers(env: PrecisionEnv) -> None:
-    """With miss_prob=1 every episode sets the peg down off the slot, then lifts, corrects and succeeds."""
-    expert = PrecisionExpert(miss_prob=1.0)
+@pytest.mark.parametrize("miss_range", [(0.004, 0.012), (0.0025, 0.004)])
+def test_expert_misses_on_purpose_then_recovers(env: PrecisionEnv, miss_range: tuple[float, float]) -> None:
+    """With miss_prob=1 every episode sets the peg down off the slot, then lifts, corrects and succeeds;
+    also for misses of a few millimetres, the ones a policy makes."""
+    expert = PrecisionExpert(miss_prob=1.0, miss_range=miss_range)
     top = env.config.fixture_height
+    rested = 0
     for seed in range(6):
         ep = run_expert(env, seed, expert, observe=False)
         assert ep.success, seed
         style = ep.meta["style"]
-        assert 0.004 <= math.hypot(style["miss_x"], style["miss_y"]) <= 0.012
-        # the peg rested on the fixture top (not in a slot) at some step, and later labels lift it (dz > 0)
+        assert miss_range[0] <= math.hypot(style["miss_x"], style["miss_y"]) <= miss_range[1]
+        # the peg rested on the fixture top (not in a slot) at some step, and later labels lift it (dz > 0);
+        # a miss of barely more than half the clearance sometimes drops in anyway (the executed noise)
         resting = np.flatnonzero(np.abs(ep.proprio[:, 2] - top) < 5e-4)
-        assert resting.size, seed
-        assert (ep.actions[resting[0] :, 2] > 0).any(), seed
+        if resting.size:
+            rested += 1
+            assert (ep.actions[resting[0] :, 2] > 0).any(), seed
+    assert rested >= (6 if miss_range[0] >= 0.004 else 4), rested
     # miss_prob=0 keeps the episodes of the plain expert exactly (same random draws)
     plain = run_expert(env, 4, PrecisionExpert(), observe=False)
     zero = run_expert(env, 4, PrecisionExpert(miss_prob=0.0), observe=False)

@@ -233,3 +233,28 @@ def test_json_method_defaults_to_the_encoder_label() -> None:
     assert _method_of(SimpleNamespace(method=None, hparams={"encoder": encoder})) == "PointPatch+FF"
     assert _method_of(SimpleNamespace(method="Mine", hparams={"encoder": encoder})) == "Mine"
     assert _method_of(SimpleNamespace(hparams={})) is None
+
+
+def test_envs_null_takes_the_datamodules_tasks() -> None:
+    """``envs: null`` evaluates what the data trains on; a datamodule without ``eval_envs`` is a clear error."""
+
+    class _Data:
+        env_name = None
+
+        def eval_envs(self):
+            return [{"name": "precision", "clearance": 0.006}, {"name": "precision", "clearance": 0.008}]
+
+    cb = RolloutCallback(envs=None, every_n_epochs=0)
+    assert cb.envs == []
+    cb.setup(SimpleNamespace(datamodule=_Data()), None, "fit")
+    assert [e["clearance"] for e in cb.envs] == [0.006, 0.008] and cb.labels == ["precision-0", "precision-1"]
+    with pytest.raises(ValueError, match="has no eval_envs"):
+        RolloutCallback(envs=None).setup(SimpleNamespace(datamodule=object()), None, "fit")
+
+
+def test_labels_name_the_task_of_multi_task_simulators() -> None:
+    pytest.importorskip("mani_skill")
+    cb = RolloutCallback(
+        envs=[{"name": "maniskill", "env_id": "PushCube-v1"}, {"name": "maniskill", "env_id": "RollBall-v1"}]
+    )
+    assert cb.labels == ["maniskill-PushCube-v1", "maniskill-RollBall-v1"]

@@ -122,3 +122,49 @@ def test_adapter_matches_converter_frame_and_runs(demos) -> None:
         assert np.abs(first - other).max() > 1e-4
     finally:
         env.close()
+
+
+def test_scene_past_three_metres_round_trips_through_the_cache_without_proprio(demos, tmp_path) -> None:
+    """The paper's RoboCasa preprocessing crops nothing: every point within 10 m of depth, also those past the
+    old int16 cache limit of +-3.2767 m, reaches the cache to 0.1 mm; the datamodule also runs with
+    proprioception off. robosuite's arena reaches 3.0 m from its origin, so the real renders are expressed in
+    a world frame whose origin lies 2.5 m away (as a kitchen's corner would be): the extrinsics shift."""
+    import shutil
+
+    from fourierpc.data.robocasa import RoboCasaDataModule
+    from fourierpc.geometry import PointCloudPreprocessor
+    from fourierpc.sim.robosuite import ROBOSUITE_CAMERAS, robocasa_preprocessor
+
+    shift = np.array([2.5, -1.5, 0.0])
+    depth_dir = tmp_path / "depth"
+    depth_dir.mkdir()
+    moved = depth_dir / demos["depth"].name
+    shutil.copy(demos["depth"], moved)
+    with h5py.File(moved, "r+") as f:
+        for demo in f["data"]:
+            for c in ROBOSUITE_CAMERAS:
+                f[f"data/{demo}/obs/{c}_extrinsics"][:, :3, 3] += shift
+        g = f["data/demo_0"]
+        cams = [(g[f"obs/{c}_depth"][0, ..., 0], g[f"obs/{c}_intrinsics"][0], g[f"obs/{c}_extrinsics"][0])
+                for c in ROBOSUITE_CAMERAS]  # fmt: skip
+    full = PointCloudPreprocessor(max_depth=10.0, num_random=None, voxel_size=None).from_depth(
+        *(torch.from_numpy(np.stack([c[i] for c in cams])) for i in range(3))
+    )
+    reach = float(full.abs().max())
+    assert reach > 3.3, f"the scene spans only {reach:.2f} m"
+    pre = robocasa_preprocessor(num_random=None, voxel_size=None)
+    assert pre.params()["crop_min"] is None
+    dm = RoboCasaDataModule(
+        paths=[str(demos["source"])], cache_dir=str(tmp_path / "cache"), depth_dir=str(depth_dir),
+        camera_size=SIZE, num_demos=2, preprocessor=pre, proprio_keys=[], action_dims=7, num_workers=0,
+    )  # fmt: skip
+    assert dm.proprio_dim == 0
+    dm.prepare_data()
+    dm.setup()
+    cached = dm.cache.frame(0, 0)["points"]
+    assert cached.shape == full.shape and dm.cache.proprio_dim == 0
+    assert np.abs(cached - full.numpy()).max() <= 0.5e-4 + 1e-6  # 0.1 mm steps, far points included
+    lo, hi = dm.cache.extent()
+    assert max(np.abs(lo).max(), np.abs(hi).max()) > 3.3
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["obs"].proprio is None

@@ -6,15 +6,29 @@ from fourierpc.transforms import GaussianJitter, UniformJitter, VariableJitter
 
 
 def test_variable_jitter_per_cloud_sigma_statistics():
+    """The paper's VariableJitter: per cloud a half-width sigma ~ U(0, sigma_max), per point U(-sigma, sigma)."""
     pts = torch.zeros(64, 4000, 3)
     out = VariableJitter(0.01, seed=0)(pts)
+    half = out.abs().amax(dim=(1, 2))  # each cloud's own half-width (4000 x 3 draws reach it closely)
+    assert (half <= 0.01).all() and half.min() < 0.002 and half.max() > 0.008
+    # sigma ~ U(0, sigma_max): the mean per-cloud half-width is about sigma_max / 2
+    assert abs(float(half.mean()) - 0.005) < 0.0015
+    # within one cloud the noise is uniform on [-sigma, sigma]: std = sigma / sqrt(3), 50 % inside sigma / 2
+    c = out[0]
+    assert abs(float(c.std()) - float(half[0]) / 3**0.5) < 0.02 * float(half[0])
+    assert abs(float((c.abs() < half[0] / 2).float().mean()) - 0.5) < 0.03
+
+
+def test_variable_jitter_gaussian_option():
+    pts = torch.zeros(64, 4000, 3)
+    out = VariableJitter(0.01, seed=0, distribution="gaussian")(pts)
     std = out.std(dim=(1, 2))  # each cloud's own sigma
     assert (std <= 0.0105).all() and std.min() < 0.002 and std.max() > 0.008
-    # sigma ~ U(0, sigma_max): the mean of the per-cloud std is about sigma_max / 2
     assert abs(float(std.mean()) - 0.005) < 0.0015
-    # within one cloud the noise is Gaussian: about 68 % inside one std
-    frac = (out[0].abs() < std[0]).float().mean()
+    frac = (out[0].abs() < std[0]).float().mean()  # Gaussian: about 68 % inside one std
     assert abs(float(frac) - 0.6827) < 0.03
+    with pytest.raises(ValueError, match="distribution"):
+        VariableJitter(0.01, distribution="laplace")
 
 
 def test_uniform_and_gaussian_jitter_distributions():

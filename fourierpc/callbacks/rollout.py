@@ -152,6 +152,8 @@ class RolloutCallback(Callback):
     Args:
         envs: Environment specifications: names (``"precision"``) or dicts with ``name`` plus keyword
             arguments for [`make_env`][fourierpc.sim.make_env] (``{"name": "precision", "clearance": 0.003}``).
+            ``None``: the tasks the datamodule trains on, from its ``eval_envs()`` (multi-task ManiSkill and
+            RoboCasa configs), so that a run is evaluated on exactly what it learned.
         every_n_epochs: Evaluate after every ``n``-th training epoch (``0``: only at fit end).
         episodes_per_task: Episodes per environment specification (split across DDP ranks).
         seed: Base episode seed (episode ``i`` uses ``seed + i``: every evaluation faces the same states).
@@ -179,7 +181,7 @@ class RolloutCallback(Callback):
 
     def __init__(
         self,
-        envs: Sequence[str | Mapping[str, Any]],
+        envs: Sequence[str | Mapping[str, Any]] | None = None,
         every_n_epochs: int = 10,
         episodes_per_task: int = 10,
         seed: int = 0,
@@ -197,16 +199,18 @@ class RolloutCallback(Callback):
         progress: bool = True,
     ) -> None:
         super().__init__()
-        if isinstance(envs, str | Mapping) or not envs:
-            raise ValueError(f"RolloutCallback: envs must be a non-empty list of env specs, got {envs!r}")
+        if envs is not None and (isinstance(envs, str | Mapping) or not envs):
+            raise ValueError(f"RolloutCallback: envs must be a non-empty list of env specs (or null), got {envs!r}")
         if every_n_epochs < 0:
             raise ValueError(f"RolloutCallback: every_n_epochs must be >= 0, got {every_n_epochs}")
         if episodes_per_task < 1:
             raise ValueError(f"RolloutCallback: episodes_per_task must be >= 1, got {episodes_per_task}")
-        self.envs: list[EnvSpec] = [dict(e) if isinstance(e, Mapping) else e for e in envs]
-        self._specs = [resolve_env_spec(e) for e in self.envs]  # validates early
-        base = [_safe_name(name or getattr(f, "__name__", "env")) for name, _, f in self._specs]
-        self.labels = [b if base.count(b) == 1 else f"{b}-{i}" for i, b in enumerate(base)]
+        self.envs: list[EnvSpec] = []
+        self._specs: list[Any] = []
+        self.labels: list[str] = []
+        self._from_data = envs is None
+        if envs is not None:
+            self._set_envs(envs)  # validates early
         self.every_n_epochs = every_n_epochs
         self.episodes_per_task = episodes_per_task
         self.seed = seed
@@ -227,6 +231,22 @@ class RolloutCallback(Callback):
         self.last_files: list[Path] = []
         self._last_step: int | None = None
 
+    def _set_envs(self, envs: Sequence[str | Mapping[str, Any]]) -> None:
+        self.envs = [dict(e) if isinstance(e, Mapping) else e for e in envs]
+        self._specs = [resolve_env_spec(e) for e in self.envs]
+        base = [_safe_name(self._label_of(spec, name, f)) for spec, (name, _, f) in zip(self.envs, self._specs)]
+        self.labels = [b if base.count(b) == 1 else f"{b}-{i}" for i, b in enumerate(base)]
+
+    @staticmethod
+    def _label_of(spec: EnvSpec, name: str | None, factory: Any) -> str:
+        """``precision``, or ``maniskill-PushCube-v1`` where a spec names a task of a multi-task simulator."""
+        label = name or getattr(factory, "__name__", "env")
+        if isinstance(spec, dict):
+            task = spec.get("env_id") or spec.get("env_name")
+            if task:
+                label = f"{label}-{task}"
+        return label
+
     # ------------------------------------------------------------------------------------------ hooks
 
     def setup(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
@@ -237,6 +257,14 @@ class RolloutCallback(Callback):
         the spec itself win.
         """
         dm = getattr(trainer, "datamodule", None)
+        if self._from_data and not self.envs:
+            eval_envs = getattr(dm, "eval_envs", None)
+            if not callable(eval_envs):
+                raise ValueError(
+                    f"RolloutCallback: envs is null, which takes the tasks from the datamodule, but "
+                    f"{type(dm).__name__} has no eval_envs(); list the envs in the callback's init_args"
+                )
+            self._set_envs(eval_envs())
         env_name = getattr(dm, "env_name", None)
         kwargs_of = getattr(dm, "eval_env_kwargs", None)
         if not env_name or not callable(kwargs_of):

@@ -1,16 +1,18 @@
-# ManiSkill3: PointPatch + FF on replayed point-cloud demos (one static camera, table removed, target token)
+# ManiSkill3: one PointPatch + FF policy on the paper's four tasks (PullCube, PushCube, PokeCube, RollBall)
 #
-# Paper settings reproduced here: one static 128x128 camera (the task's base_camera), max depth 2 m, a
-# workspace crop with the table and ground removed (the plane z <= 0.005 m), random downsampling to 32768
-# points then 1 cm voxels, VariableJitter sigma_max 5 mm, 500 demos per task, the target position as an
-# extra goal token (PushCube, PullCube, PokeCube, RollBall mark their target by colour), action chunk
-# H = 10, history 1, 150 epochs, PointPatch with log-spaced Fourier features (L=16, 4 m .. 2 cm), 4 blocks /
-# 4 heads / 256 dims, AdamW (lr 1e-4, betas 0.9/0.9, weight decay 0.05), EMA 0.995, EDM sigma
-# 0.001..80, 10 DDIM steps, CLIP RN-50 goal encoder.
+# Paper settings reproduced here: one multi-task policy trained and evaluated on the four tasks (the goal
+# text names the task), one static 128x128 camera (the task's base_camera), max depth 2 m, a workspace crop
+# with the table and ground removed (the plane z <= 0.005 m), random downsampling to 32768 points then
+# 1 cm voxels, VariableJitter sigma_max 5 mm (per-cloud scale, uniform per point), 500 demos per task, the
+# target position as an extra goal token (the four tasks mark their target by colour), no proprioception
+# (the paper's policies see none), action chunk H = 10, history 1, 150 epochs, PointPatch with log-spaced
+# Fourier features (L=16, 4 m .. 2 cm), 4 blocks / 4 heads / 256 dims, AdamW (lr 1e-4, betas 0.9/0.9,
+# weight decay 0.05), EMA 0.995, EDM sigma 0.001..80, 10 DDIM steps, CLIP RN-50 goal encoder.
+# Not in the paper: actions executed per chunk (action_steps 1, closed loop, as measured on the precision
+# task: docs/guide/learning.md).
 #
-# Make demos:  fourierpc demos maniskill --env PushCube-v1 --num 500
-# Train:       fourierpc fit --config maniskill.yaml \
-#                --data.init_args.paths '[data/maniskill/PushCube-v1/motionplanning/trajectory.pointcloud.pd_ee_delta_pos.physx_cpu.h5]'
+# Make demos:  fourierpc demos maniskill --env all --num 500      # the four tasks, into data/maniskill
+# Train:       fourierpc fit --config maniskill.yaml              # data.tasks drives the data and the rollouts
 seed_everything: 0
 trainer:
   max_epochs: 150
@@ -19,11 +21,7 @@ trainer:
   callbacks:
     - class_path: RolloutCallback
       init_args:
-        envs:
-          - {name: maniskill, env_id: PushCube-v1}
-          - {name: maniskill, env_id: PullCube-v1}
-          - {name: maniskill, env_id: PokeCube-v1}
-          - {name: maniskill, env_id: RollBall-v1}
+        envs: null                         # the tasks of data.init_args.tasks, observed as the demos were
         every_n_epochs: 30
         episodes_per_task: 100             # the paper's 100 rollouts per ManiSkill task
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
@@ -66,6 +64,7 @@ model:
     noise_distribution: exponential
     num_steps: 10
     sampler: ddim
+    action_steps: 1           # not in the paper: closed loop, as measured on the precision task
     lr: 1.0e-4
     betas: [0.9, 0.9]
     weight_decay: 0.05
@@ -73,10 +72,11 @@ model:
 data:
   class_path: fourierpc.data.maniskill.ManiSkillDataModule
   init_args:
-    paths:
-      - data/maniskill/PushCube-v1/motionplanning/trajectory.pointcloud.pd_ee_delta_pos.physx_cpu.h5
-    cache_dir: data/maniskill/PushCube-v1/cache
+    tasks: [PullCube-v1, PushCube-v1, PokeCube-v1, RollBall-v1]   # the paper's four; demos under root
+    root: data/maniskill
+    cache_dir: data/maniskill/cache
     num_demos: 500
+    proprio_keys: []          # the paper's policies see no proprioception
     preprocessor:
       class_path: fourierpc.geometry.PointCloudPreprocessor
       init_args:

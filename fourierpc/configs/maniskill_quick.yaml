@@ -1,22 +1,22 @@
-# ManiSkill3 on a laptop: PushCube-v1 from a few motion-planned demos, CPU-sized model, 10 rollouts at the end
+# ManiSkill3 on a laptop: the paper's four tasks from a few demos each, CPU-sized model, rollouts at the end
 # extends: maniskill.yaml
 #
-# The documented small-scale chain (docs/guide/simulation.md), about 15 minutes on a 2-core CPU:
-#   fourierpc demos maniskill --env PushCube-v1 --num 30 --out data/maniskill
+# The documented small-scale chain (docs/guide/simulation.md), on a 2-core CPU:
+#   fourierpc demos maniskill --env all --num 30 --out data/maniskill
 #   fourierpc fit --config maniskill_quick.yaml
-#   fourierpc rollout --ckpt runs/maniskill_quick/checkpoints/last.ckpt --env maniskill \
-#     --env-kwargs '{"env_id": "PushCube-v1"}' --episodes 20
-# Sizes follow precision.yaml; the goal encoder is the packaged offline sentence encoder instead of CLIP.
+# Sizes and the CPU-budget recipe (no dropout, log-normal noise levels, lr 1e-3 with warm-up) follow
+# precision.yaml; the goal encoder is the packaged offline sentence encoder instead of CLIP. Inputs as the
+# paper's (no proprioception, the target token), as maniskill.yaml.
 trainer:
-  max_epochs: 30
+  max_epochs: -1
+  max_steps: 2000               # about 8 minutes of a free 2-core CPU (four tasks x 30 demos)
   default_root_dir: runs/maniskill_quick
   check_val_every_n_epoch: 10
   gradient_clip_val: 1.0
   callbacks:
     - class_path: RolloutCallback
       init_args:
-        envs:
-          - {name: maniskill, env_id: PushCube-v1}
+        envs: null                    # the four tasks of data.init_args.tasks
         every_n_epochs: 0             # only at fit end
         episodes_per_task: 10
         seed: 0
@@ -25,7 +25,8 @@ trainer:
       init_args:
         dirpath: ${....default_root_dir}/checkpoints
         save_last: true
-        every_n_epochs: 10
+        every_n_train_steps: 500
+        every_n_epochs: null          # (maniskill.yaml checkpoints by epoch)
         save_top_k: -1
     - class_path: PreemptionCheckpoint
       init_args:
@@ -48,12 +49,19 @@ model:
     goal_encoder:
       class_path: SentenceGoalEncoder
     embed_dim: 128
+    # the CPU-budget recipe of precision.yaml (docs: guide/learning.md), where its reasoning holds here too:
+    attn_dropout: 0.0         # dropout slows learning within a CPU budget
+    resid_dropout: 0.0
+    mlp_dropout: 0.0
+    noise_distribution: lognormal
+    lr: 1.0e-3
+    warmup_steps: 200
 data:
   class_path: fourierpc.data.maniskill.ManiSkillDataModule
   init_args:
-    paths:
-      - data/maniskill/PushCube-v1/motionplanning/trajectory.pointcloud.pd_ee_delta_pos.physx_cpu.h5
-    cache_dir: data/maniskill/PushCube-v1/cache
+    tasks: [PullCube-v1, PushCube-v1, PokeCube-v1, RollBall-v1]
+    root: data/maniskill
+    cache_dir: data/maniskill/cache_quick
     num_demos: 30
     batch_size: 32
     num_workers: 2

@@ -75,4 +75,4 @@ data:
     num_workers: 2
     train_transform:
       class_path: VariableJitter
-      init_args: {sigma_max: 0.001}
+      init_args: {sigma_max: 0.001, distribution: gaussian}   # as the learning curves were measured (the paper's is uniform)

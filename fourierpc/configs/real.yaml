@@ -5,7 +5,9 @@
 # with log-spaced Fourier features (L=16, 4 m .. 2 cm), 4 blocks / 4 heads / 256 dims, AdamW (lr 1e-4,
 # betas 0.9/0.9, weight decay 0.05), EMA 0.995, EDM sigma 0.001..80, 10 DDIM steps, history 1.
 # The paper lists the action chunk only for simulation (ManiSkill 10, RoboCasa 20); the real setup uses
-# the RoboCasa camera layout (two static cameras + one in-hand), so H = 20 here.
+# the RoboCasa camera layout (two static cameras + one in-hand), so H = 20 here. No proprioception
+# (use_states false), as in the paper. Not in the paper: actions executed per chunk (action_steps 1,
+# closed loop, as measured on the precision task: docs/guide/learning.md).
 #
 # Usage: fourierpc fit --config real.yaml --data.init_args.recording_dir /path/to/recording
 #        (record in the format of docs/guide/data.md; `fourierpc data check PATH` validates it first)
@@ -61,6 +63,7 @@ model:
     betas: [0.9, 0.9]
     weight_decay: 0.05
     ema_decay: 0.995
+    action_steps: 1           # not in the paper: closed loop, as measured on the precision task
     # goal_encoder: the paper's frozen CLIP RN-50 needs its weights as a local file:
     #   class_path: CLIPGoalEncoder
     #   init_args: {pretrained: /path/to/RN50.pt}
@@ -78,6 +81,7 @@ data:
     voxel_size: 0.01
     skip_empty: false
     use_rgb: true
+    use_states: false                      # the paper's policies see no proprioception
     image_size: 224
     horizon: 20
     history: 1

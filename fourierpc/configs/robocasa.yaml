@@ -1,16 +1,26 @@
-# RoboCasa: PointPatch + FF on RoboCasa's robomimic-format demos replayed to depth (2 agent-view + eye-in-hand)
+# RoboCasa: one PointPatch + FF policy on the paper's 16 RoboCasa atomic tasks, replayed to depth (2 agent-view + eye-in-hand)
 #
-# Paper settings reproduced here: RoboCasa's two agent-view cameras and the eye-in-hand camera (depth made
-# by replaying the demos' states), max depth 10 m, no crop or table removal (the box below only keeps
-# the cloud inside the episode cache's +-3.27 m range), random downsampling to 32768 points then 1 cm
-# voxels, VariableJitter sigma_max 2 mm, 50 demos per task, 7-D actions (eef position, rotation,
-# gripper), action chunk H = 20, history 1, 50 epochs, PointPatch with log-spaced Fourier features (L=16,
-# 4 m .. 2 cm), 4 blocks / 4 heads / 256 dims, AdamW (lr 1e-4, betas 0.9/0.9, weight decay 0.05), EMA
-# 0.995, EDM sigma 0.001..80, 10 DDIM steps, CLIP RN-50 goal encoder (goal text from ep_meta["lang"]).
-# Images, where an RGB encoder is added, are 224x224 in the paper.
+# Paper settings reproduced here: one multi-task policy trained and evaluated on the 16 tasks of the
+# paper's appendix table (goal texts from that table; TurnSinkSpout, TurnOnStove and TurnOffStove keep each
+# episode's own text, since their goal varies per episode), RoboCasa's two agent-view cameras and the
+# eye-in-hand camera at 224x224 (depth made by replaying the demos' states), max depth 10 m, no crop or
+# table removal (the episode cache keeps every coordinate to 0.1 mm), random downsampling to 32768 points
+# then 1 cm voxels, VariableJitter sigma_max 2 mm (per-cloud scale, uniform per point), 50 demos per task,
+# no proprioception (the paper's policies see none), 7-D actions (eef position, rotation, gripper), action
+# chunk H = 20, history 1, 50 epochs, PointPatch with log-spaced Fourier features (L=16, 4 m .. 2 cm),
+# 4 blocks / 4 heads / 256 dims, AdamW (lr 1e-4, betas 0.9/0.9, weight decay 0.05), EMA 0.995, EDM sigma
+# 0.001..80, 10 DDIM steps, CLIP RN-50 goal encoder, 50 rollouts per task.
+# Not in the paper: actions executed per chunk (action_steps 1, closed loop, as measured on the precision
+# task: docs/guide/learning.md).
+# Frame: the clouds are in RoboCasa's world frame, as the paper has them; log-spaced features with a 4 m
+# longest wavelength are unique within +-2 m of the origin, so kitchen points farther out alias onto nearer
+# ones (docs/reproducing.md, "Coordinate frames").
 #
-# Train:  fourierpc fit --config robocasa.yaml --data.init_args.paths '[/path/to/TurnOnStove/demo.hdf5]'
-# Without RoboCasa, robosuite demos in the same layout work:  fourierpc demos robosuite --env Lift --num 50
+# Data:   <root>/<task>/demo.hdf5 for each task (link RoboCasa's downloaded demo files there)
+# Train:  fourierpc fit --config robocasa.yaml          # data.tasks drives the data and the rollouts
+# 8-task ablation subset: robocasa_8.yaml. Without RoboCasa, robosuite demos in the same layout work:
+#   fourierpc demos robosuite --env Lift --num 50 --out data/robocasa
+#   fourierpc fit --config robocasa.yaml --data.init_args.tasks '[Lift]'
 seed_everything: 0
 trainer:
   max_epochs: 50
@@ -19,8 +29,7 @@ trainer:
   callbacks:
     - class_path: RolloutCallback           # needs robocasa installed (not on PyPI); without it episodes fail with the reason
       init_args:
-        envs:
-          - {name: robocasa, env_name: CloseDrawer}
+        envs: null                         # the tasks of data.init_args.tasks, observed as the demos were
         every_n_epochs: 10
         episodes_per_task: 50              # the paper's 50 rollouts per RoboCasa task
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
@@ -63,6 +72,7 @@ model:
     noise_distribution: exponential
     num_steps: 10
     sampler: ddim
+    action_steps: 1           # not in the paper: closed loop, as measured on the precision task
     lr: 1.0e-4
     betas: [0.9, 0.9]
     weight_decay: 0.05
@@ -70,19 +80,21 @@ model:
 data:
   class_path: fourierpc.data.robocasa.RoboCasaDataModule
   init_args:
-    paths:
-      - data/robocasa/TurnOnStove/demo.hdf5
-    cache_dir: data/robocasa/TurnOnStove/cache
+    tasks: [CoffeeServeMug, CoffeeSetupMug, CoffeePressButton, TurnOnMicrowave, TurnOffMicrowave,
+            TurnOnSinkFaucet, TurnOffSinkFaucet, TurnSinkSpout, TurnOnStove, TurnOffStove, OpenDrawer,
+            CloseDrawer, OpenSingleDoor, CloseSingleDoor, OpenDoubleDoor, CloseDoubleDoor]   # the paper's 16
+    root: data/robocasa
+    cache_dir: data/robocasa/cache_16
     cameras: [robot0_agentview_left, robot0_agentview_right, robot0_eye_in_hand]
-    camera_size: 128
+    camera_size: 224          # the paper's RoboCasa image size
     num_demos: 50
+    proprio_keys: []          # the paper's policies see no proprioception
+    goal_source: paper
     action_dims: 7
     preprocessor:
       class_path: fourierpc.geometry.PointCloudPreprocessor
       init_args:
-        max_depth: 10.0
-        crop_min: [-3.2, -3.2, -0.1]
-        crop_max: [3.2, 3.2, 3.2]
+        max_depth: 10.0           # no crop, as in the paper
         table_height: null
         num_random: 32768
         voxel_size: 0.01

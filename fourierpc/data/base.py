@@ -357,8 +357,13 @@ class BaseDataModule(pl.LightningDataModule):
                 raise self._no_source_error()
             return
         params = self.cache_params()
-        if EpisodeCache.is_valid(self.cache_dir, params):
+        reason = EpisodeCache.invalid_reason(self.cache_dir, params)
+        if reason is None:
             return
+        if Path(self.cache_dir).exists():
+            from lightning.pytorch.utilities import rank_zero_info
+
+            rank_zero_info(f"Rebuilding the episode cache: {reason}")
         with EpisodeWriter(self.cache_dir, params) as writer:
             self.build_cache(writer)
 
@@ -470,16 +475,18 @@ class BaseDataModule(pl.LightningDataModule):
         if trainer is not None and trainer.world_size > 1:
             return self._loader(self.train_dataset, shuffle=True)
         sampler = EpochSampler(len(self.train_dataset), seed=self.split_seed)
+        if trainer is not None and isinstance(getattr(trainer, "current_epoch", None), int):
+            # Worker processes make the loader draw its first indices as soon as Lightning calls iter() on it,
+            # which on a resume happens before Lightning's set_epoch: start from the trainer's epoch already.
+            sampler.set_epoch(trainer.current_epoch)
         resume, self._resume = self._resume, None
         num_batches = -(-len(self.train_dataset) // self.batch_size)
         if resume is not None and trainer is not None and resume["epoch"] == trainer.current_epoch:
             if 0 < resume["batches"] < num_batches:
                 sampler.skip_once(resume["batches"] * self.batch_size)
-        if self.num_workers == 0:
-            # The skip above makes a mid-epoch resume exact in-process; Lightning cannot see that and would
-            # warn on every resume that the loader "is not resumable". With worker processes the resume is
-            # not exact yet (see the reliability page), so the warning stays.
-            warnings.filterwarnings("ignore", message=r".*checkpoint that ended before the epoch ended.*")
+        # The skip above makes a mid-epoch resume exact (with or without worker processes); Lightning cannot
+        # see that and would warn on every resume that the loader "is not resumable".
+        warnings.filterwarnings("ignore", message=r".*checkpoint that ended before the epoch ended.*")
         return DataLoader(
             self.train_dataset,
             batch_size=self.batch_size,

@@ -68,6 +68,10 @@ def info_text(path: str | os.PathLike[str]) -> str:
         lines.append(
             f"cloud sizes: min {sizes.min()}, median {int(np.median(sizes))}, mean {sizes.mean():.0f}, max {sizes.max()}"
         )
+        box = cache.extent()
+        if box is not None:
+            lines.append("point extents (m, world frame):")
+            lines += [f"  {n}: {a:+.4f} .. {b:+.4f}" for n, a, b in zip("xyz", box[0], box[1], strict=True)]
         lines.append(f"proprio dim: {cache.proprio_dim}, target dim: {cache.target_dim}")
         if cache.rgb_shape:
             lines.append(f"rgb (V, H, W, 3): {cache.rgb_shape}")

@@ -38,6 +38,7 @@ from fourierpc.data.store import Episode, EpisodeWriter
 from fourierpc.geometry import PointCloudPreprocessor
 from fourierpc.sim.maniskill import (
     PROPRIO_KEYS,
+    demo_path,
     depth_frame,
     goal_text,
     maniskill_preprocessor,
@@ -111,14 +112,24 @@ def frame_cloud(
 class ManiSkillDataModule(BaseDataModule):
     """ManiSkill3 replayed trajectories (point cloud or depth) as an episode cache.
 
+    Train on several tasks by naming them: ``tasks`` (with ``root``, where ``fourierpc demos maniskill --env
+    all --out <root>`` wrote them) sets the trajectory files, and a ``RolloutCallback`` without ``envs``
+    evaluates exactly those tasks ([`eval_envs`][fourierpc.data.maniskill.ManiSkillDataModule.eval_envs]),
+    so training and evaluation cannot drift apart.
+
     Args:
-        paths: Replayed trajectory ``.h5`` files (each with its ``.json`` sidecar).
-        cache_dir: Folder of the episode cache (default: ``<first file>.cache`` beside it).
+        paths: Replayed trajectory ``.h5`` files (each with its ``.json`` sidecar); ``None`` with ``tasks``.
+        tasks: ManiSkill env ids whose demos to train on (files from
+            [`demo_path`][fourierpc.sim.maniskill.demo_path] under ``root``); ``None`` with ``paths``.
+        root: Demos folder that ``tasks`` are looked up in.
+        cache_dir: Folder of the episode cache (default: ``<root>/cache`` with ``tasks``, else
+            ``<first file>.cache`` beside it).
         num_demos: Episodes used per file (the first ``num_demos``; ``None``: all). The paper uses 500.
         preprocessor: Point-cloud preprocessing (default [`maniskill_preprocessor`][fourierpc.sim.maniskill.maniskill_preprocessor]).
         target_actor: ``"auto"`` (``goal_region`` where the scene has one), an actor name, or ``None``.
         drop_segmentation_ids: Segmentation ids removed from the clouds.
-        proprio_keys: Observation keys concatenated into ``proprio``.
+        proprio_keys: Observation keys concatenated into ``proprio``; ``[]``: no proprioception (the paper's
+            policies see none; ``maniskill.yaml`` sets it).
         goal: Goal text for every episode (default: the paper's text for the task).
         successful_only: Skip episodes whose JSON entry says ``success: false``.
         horizon: Action chunk length (the paper: 10 for ManiSkill).
@@ -135,7 +146,9 @@ class ManiSkillDataModule(BaseDataModule):
 
     def __init__(
         self,
-        paths: str | Sequence[str],
+        paths: str | Sequence[str] | None = None,
+        tasks: Sequence[str] | None = None,
+        root: str = "data/maniskill",
         cache_dir: str | None = None,
         num_demos: int | None = None,
         preprocessor: PointCloudPreprocessor | None = None,
@@ -155,11 +168,28 @@ class ManiSkillDataModule(BaseDataModule):
         pin_memory: bool = False,
         persistent_workers: bool = True,
     ) -> None:
-        self.paths = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths]
+        if (paths is None) == (tasks is None):
+            raise ValueError(
+                f"ManiSkillDataModule: give either paths (trajectory files) or tasks (env ids), not both or neither "
+                f"(got paths={paths!r}, tasks={tasks!r}); the shipped configs set tasks: train on your own files "
+                "with --data.init_args.tasks=null --data.init_args.paths='[...]'"
+            )
+        if tasks is not None:
+            if isinstance(tasks, str) or not tasks:
+                raise ValueError(f"ManiSkillDataModule: tasks must be a non-empty list of env ids, got {tasks!r}")
+            self.task_ids: list[str] | None = [str(t) for t in tasks]
+            if len(set(self.task_ids)) != len(self.task_ids):
+                raise ValueError(f"ManiSkillDataModule: tasks lists an env id twice: {self.task_ids}")
+            self.paths = [str(demo_path(root, t)) for t in self.task_ids]
+        else:
+            self.task_ids = None
+            self.paths = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths or []]
         if not self.paths:
             raise ValueError("ManiSkillDataModule: paths is empty")
+        self.root = str(root)
+        default_cache = str(Path(root) / "cache") if tasks is not None else self.paths[0] + ".cache"
         super().__init__(
-            cache_dir=cache_dir or self.paths[0] + ".cache",
+            cache_dir=cache_dir or default_cache,
             horizon=horizon,
             history=history,
             batch_size=batch_size,
@@ -183,6 +213,44 @@ class ManiSkillDataModule(BaseDataModule):
         if os.path.isfile(self.paths[0]):
             self._read_dims(self.paths[0])
 
+    def train_tasks(self) -> list[str]:
+        """The env ids trained on: ``tasks``, else each file's ``env_info.env_id`` (or its folder's name).
+
+        Returns:
+            Env ids in file order, without repeats.
+        """
+        if self.task_ids is not None:
+            return list(self.task_ids)
+        out: list[str] = []
+        for p in self.paths:
+            env_id = None
+            sidecar = Path(p).with_suffix(".json")
+            if sidecar.is_file():
+                env_id = json.loads(sidecar.read_text()).get("env_info", {}).get("env_id")
+            if env_id is None:  # <root>/<env_id>/<motionplanning|scripted>/trajectory...h5
+                env_id = Path(p).parent.parent.name
+            if env_id not in out:
+                out.append(str(env_id))
+        return out
+
+    def eval_envs(self) -> list[dict[str, Any]]:
+        """Env specs of the tasks trained on, for a ``RolloutCallback`` without ``envs`` (one per task).
+
+        Returns:
+            ``[{"name": "maniskill", "env_id": ..., "proprio_keys": [...], ...}, ...]``, observing what the
+            demonstrations observed (proprioception keys, target actor, dropped segmentation ids).
+        """
+        return [
+            {
+                "name": "maniskill",
+                "env_id": env_id,
+                "proprio_keys": list(self.proprio_keys),
+                "target_actor": self.target_actor,
+                "drop_segmentation_ids": list(self.drop_segmentation_ids),
+            }
+            for env_id in self.train_tasks()
+        ]
+
     def _read_dims(self, path: str) -> None:
         """Set action/proprio/target sizes from the first trajectory of ``path`` (read before the cache)."""
         with h5py.File(path, "r") as f:
@@ -191,7 +259,8 @@ class ManiSkillDataModule(BaseDataModule):
                 raise ValueError(f"{path}: no traj_N groups (not a ManiSkill trajectory file)")
             g = f[names[0]]
             self.action_dim = int(g["actions"].shape[1])
-            self.proprio_dim = int(proprio_from_obs(g["obs"], self.proprio_keys, slice(0, 1)).shape[-1])
+            proprio = proprio_from_obs(g["obs"], self.proprio_keys, slice(0, 1))
+            self.proprio_dim = 0 if proprio is None else int(proprio.shape[-1])
             actors = list(g["env_states/actors"].keys()) if "env_states/actors" in g else []
             self.target_dim = 3 if resolve_target_actor(actors, self.target_actor) else 0
 
@@ -265,7 +334,8 @@ class ManiSkillDataModule(BaseDataModule):
                     f"{where}/{key}, frame {t}: preprocessing left no points ({self.preprocessor.last_stats})"
                 )
             clouds.append(cloud.numpy())
-        proprio = proprio_from_obs(obs, self.proprio_keys, slice(0, t_len)).numpy()
+        proprio = proprio_from_obs(obs, self.proprio_keys, slice(0, t_len))
+        proprio = None if proprio is None else proprio.numpy()
         actors = list(g["env_states/actors"].keys()) if "env_states/actors" in g else []
         actor = resolve_target_actor(actors, self.target_actor)
         target = np.asarray(g["env_states/actors"][actor][:t_len, :3], dtype=np.float32) if actor else None

@@ -88,6 +88,7 @@ class PrecisionDataModule(BaseDataModule):
         miss_prob: Fraction of demonstrations in which the expert first sets the peg down a few millimetres
             off the slot and then recovers (labels always aim at the slot; see
             [`PrecisionExpert`][fourierpc.sim.precision.PrecisionExpert]).
+        miss_range: Range of the length of that deliberate offset in metres (its direction is uniform).
         voxel_size: Voxel size of the point-cloud preprocessing in metres.
         image_size: Depth camera resolution (square).
         max_episode_steps: Episode step limit (also used by evaluation).
@@ -126,6 +127,7 @@ class PrecisionDataModule(BaseDataModule):
         seed: int = 0,
         noise: float = 1.0,
         miss_prob: float = 0.0,
+        miss_range: tuple[float, float] = (0.004, 0.012),
         voxel_size: float = 0.005,
         image_size: int = 80,
         max_episode_steps: int = 80,
@@ -160,7 +162,9 @@ class PrecisionDataModule(BaseDataModule):
                 "observe_target": bool(observe_target),
             },
         )
-        self.expert = PrecisionExpert(noise=noise, miss_prob=miss_prob)
+        self.expert = PrecisionExpert(
+            noise=noise, miss_prob=miss_prob, miss_range=(float(miss_range[0]), float(miss_range[1]))
+        )
         self.num_demos = int(num_demos)
         self.seed = int(seed)
         self.progress = progress
@@ -263,6 +267,18 @@ class PrecisionDataModule(BaseDataModule):
         Checkpoints thereby say which env evaluates them (``{"name": "precision", **eval_env_kwargs()}``).
         """
         return {**super().state_dict(), "eval_env": {"name": self.env_name, **self.eval_env_kwargs()}}
+
+    def train_tasks(self) -> list[str]:
+        """The tasks trained on: ``["precision"]``."""
+        return [self.env_name]
+
+    def eval_envs(self) -> list[dict[str, Any]]:
+        """The env spec matching this data, for a ``RolloutCallback`` without ``envs``.
+
+        Returns:
+            ``[{"name": "precision", **eval_env_kwargs()}]``.
+        """
+        return [{"name": self.env_name, **self.eval_env_kwargs()}]
 
     def eval_env_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of ``make_env(self.env_name, **kwargs)`` for the env matching this data.

@@ -911,6 +911,8 @@ class RealRobotDataModule(BaseDataModule):
         skip_empty: Skip (with a warning) frames whose cloud is empty after cropping instead of failing.
         use_rgb: Store camera images for RGB encoders.
         use_point_maps: Store per-camera world-frame point maps for point-map encoders.
+        use_states: Give the recorded ``states`` to the policy as proprioception (``False``: none, as the
+            paper's policies; ``real.yaml`` sets that).
         image_size: Resize images and point maps to ``image_size x image_size`` (``None`` keeps them).
         preprocess_seed: Seed of the random downsampling (per episode and frame).
         horizon: See [`BaseDataModule`][fourierpc.data.base.BaseDataModule].
@@ -939,6 +941,7 @@ class RealRobotDataModule(BaseDataModule):
         skip_empty: bool = False,
         use_rgb: bool = True,
         use_point_maps: bool = False,
+        use_states: bool = True,
         image_size: int | None = 224,
         preprocess_seed: int = 0,
         horizon: int = 20,
@@ -979,13 +982,14 @@ class RealRobotDataModule(BaseDataModule):
         self.skip_empty = skip_empty
         self.use_rgb = use_rgb
         self.use_point_maps = use_point_maps
+        self.use_states = bool(use_states)
         self.image_size = image_size
         self.preprocess_seed = preprocess_seed
         self.depth_stats: dict[str, int] = {}
         with open_recording(self.recording_dir)[0] as first:
             self.action_dim = first.shape("actions")[1] if len(first.shape("actions")) == 2 else 0
             states = first.shape("states")
-            self.proprio_dim = states[1] if len(states) == 2 else 0
+            self.proprio_dim = states[1] if len(states) == 2 and self.use_states else 0
             self.target_dim = 0
             if self.camera_names is not None:
                 missing = sorted(set(self.camera_names) - set(first.cameras()))
@@ -1008,6 +1012,7 @@ class RealRobotDataModule(BaseDataModule):
             "skip_empty": self.skip_empty,
             "use_rgb": self.use_rgb,
             "use_point_maps": self.use_point_maps,
+            "use_states": self.use_states,
             "image_size": self.image_size,
             "preprocess_seed": self.preprocess_seed,
         }
@@ -1085,7 +1090,7 @@ class RealRobotDataModule(BaseDataModule):
             Episode(
                 points=clouds,
                 actions=actions[keep],
-                proprio=states[keep] if states.shape[1] else None,
+                proprio=states[keep] if states.shape[1] and self.use_states else None,
                 rgb=np.stack(rgbs) if rgbs else None,
                 point_maps=np.stack(maps) if maps else None,
                 goal=goal,

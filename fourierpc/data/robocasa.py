@@ -40,12 +40,13 @@ from fourierpc.geometry import PointCloudPreprocessor
 from fourierpc.sim.robosuite import (
     PROPRIO_KEYS,
     ROBOCASA_CAMERAS,
+    ROBOCASA_GOALS,
     ROBOCASA_PROPRIO_KEYS,
     ROBOSUITE_CAMERAS,
-    ROBOSUITE_GOALS,
     import_robocasa,
     make_robosuite,
     render_depth,
+    robocasa_goal,
     robocasa_preprocessor,
     warm_up_numba,
 )
@@ -220,9 +221,18 @@ def _camera_matrices(g: h5py.Group, cam: str, t_len: int, where: str) -> tuple[n
 class RoboCasaDataModule(BaseDataModule):
     """RoboCasa (or robosuite) robomimic-format demonstrations as an episode cache.
 
+    Train on several tasks by naming them: ``tasks`` with ``root`` reads ``<root>/<task>/demo.hdf5`` (the
+    layout ``fourierpc demos robosuite`` writes; link RoboCasa's downloaded files there), and a
+    ``RolloutCallback`` without ``envs`` evaluates exactly those tasks
+    ([`eval_envs`][fourierpc.data.robocasa.RoboCasaDataModule.eval_envs]).
+
     Args:
-        paths: HDF5 demonstration files.
-        cache_dir: Folder of the episode cache (default ``<first file>.cache``).
+        paths: HDF5 demonstration files; ``None`` with ``tasks``.
+        tasks: Task names whose ``<root>/<task>/demo.hdf5`` to train on (e.g.
+            [`ROBOCASA_TASKS`][fourierpc.sim.robosuite.ROBOCASA_TASKS]); ``None`` with ``paths``.
+        root: Folder that ``tasks`` are looked up in.
+        cache_dir: Folder of the episode cache (default ``<root>/cache`` with ``tasks``, else
+            ``<first file>.cache``).
         cameras: Depth cameras (default: RoboCasa's three, or robosuite's for robosuite files).
         camera_size: Square depth render size of the replay.
         num_demos: Demos used per file (the first ``num_demos``; ``None``: all). The paper uses 50.
@@ -230,10 +240,13 @@ class RoboCasaDataModule(BaseDataModule):
         preprocessor: Point-cloud preprocessing (default [`robocasa_preprocessor`][fourierpc.sim.robosuite.robocasa_preprocessor]).
         action_dims: Keep the first ``action_dims`` action entries (7 for RoboCasa: eef position,
             rotation, gripper; ``None``: all).
-        proprio_keys: ``obs`` keys concatenated into ``proprio`` (default: RoboCasa's base-relative keys
-            where present, else robosuite's).
+        proprio_keys: ``obs`` keys concatenated into ``proprio`` (default ``None``: RoboCasa's base-relative
+            keys where present, else robosuite's; ``[]``: no proprioception, as the paper's policies).
         depth_dir: Folder of the replayed files with depth (default ``<cache_dir>.depth``).
-        goal: Goal text for every demo (default: ``ep_meta["lang"]``).
+        goal: Goal text for every demo (default: see ``goal_source``).
+        goal_source: Without ``goal``: ``"paper"`` (the paper's table text per task, the episode's own for
+            the tasks whose goal varies per episode) or ``"episode"`` (``ep_meta["lang"]``); see
+            [`robocasa_goal`][fourierpc.sim.robosuite.robocasa_goal].
         horizon: Action chunk length (the paper: 20 for RoboCasa).
         history: Observation frames per sample.
         batch_size: Samples per batch.
@@ -248,7 +261,9 @@ class RoboCasaDataModule(BaseDataModule):
 
     def __init__(
         self,
-        paths: str | Sequence[str],
+        paths: str | Sequence[str] | None = None,
+        tasks: Sequence[str] | None = None,
+        root: str = "data/robocasa",
         cache_dir: str | None = None,
         cameras: Sequence[str] | None = None,
         camera_size: int = 128,
@@ -259,6 +274,7 @@ class RoboCasaDataModule(BaseDataModule):
         proprio_keys: Sequence[str] | None = None,
         depth_dir: str | None = None,
         goal: str | None = None,
+        goal_source: str = "paper",
         horizon: int = 20,
         history: int = 1,
         batch_size: int = 64,
@@ -270,10 +286,29 @@ class RoboCasaDataModule(BaseDataModule):
         pin_memory: bool = False,
         persistent_workers: bool = True,
     ) -> None:
-        self.paths = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths]
+        if (paths is None) == (tasks is None):
+            raise ValueError(
+                f"RoboCasaDataModule: give either paths (demo files) or tasks (task names), not both or neither "
+                f"(got paths={paths!r}, tasks={tasks!r}); the shipped configs set tasks: train on your own files "
+                "with --data.init_args.tasks=null --data.init_args.paths='[...]'"
+            )
+        if tasks is not None:
+            if isinstance(tasks, str) or not tasks:
+                raise ValueError(f"RoboCasaDataModule: tasks must be a non-empty list of task names, got {tasks!r}")
+            self.task_names: list[str] | None = [str(t) for t in tasks]
+            if len(set(self.task_names)) != len(self.task_names):
+                raise ValueError(f"RoboCasaDataModule: tasks lists a task twice: {self.task_names}")
+            self.paths = [str(Path(root) / t / "demo.hdf5") for t in self.task_names]
+        else:
+            self.task_names = None
+            self.paths = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths or []]
         if not self.paths:
             raise ValueError("RoboCasaDataModule: paths is empty")
-        cache_dir = cache_dir or self.paths[0] + ".cache"
+        if goal_source not in ("paper", "episode"):
+            raise ValueError(f"RoboCasaDataModule: goal_source must be 'paper' or 'episode', got {goal_source!r}")
+        self.goal_source = goal_source
+        self.root = str(root)
+        cache_dir = cache_dir or (str(Path(root) / "cache") if tasks is not None else self.paths[0] + ".cache")
         super().__init__(
             cache_dir=cache_dir,
             horizon=horizon,
@@ -343,7 +378,54 @@ class RoboCasaDataModule(BaseDataModule):
             "action_dims": self.action_dims,
             "proprio_keys": None if self.proprio_keys is None else list(self.proprio_keys),
             "goal": self.goal,
+            "goal_source": self.goal_source,
         }
+
+    def train_tasks(self) -> list[str]:
+        """The tasks trained on: ``tasks``, else each file's ``env_args`` task (or its folder's name).
+
+        Returns:
+            Task names in file order, without repeats.
+        """
+        if self.task_names is not None:
+            return list(self.task_names)
+        out: list[str] = []
+        for p in self.paths:
+            name = Path(p).parent.name
+            if os.path.isfile(p):
+                with h5py.File(p, "r") as f:
+                    name = read_env_args(f)["env_name"]
+            if name not in out:
+                out.append(str(name))
+        return out
+
+    def eval_envs(self) -> list[dict[str, Any]]:
+        """Env specs of the tasks trained on, for a ``RolloutCallback`` without ``envs`` (one per task).
+
+        RoboCasa tasks (those of [`ROBOCASA_GOALS`][fourierpc.sim.robosuite.ROBOCASA_GOALS]) are evaluated
+        in ``robocasa``, others in ``robosuite``; each observes what the demonstrations observed (cameras,
+        render size, proprioception keys, goal texts).
+
+        Returns:
+            ``[{"name": "robocasa", "env_name": ..., ...}, ...]``.
+        """
+        specs: list[dict[str, Any]] = []
+        for task in self.train_tasks():
+            spec: dict[str, Any] = {
+                "name": "robocasa" if task in ROBOCASA_GOALS else "robosuite",
+                "env_name": task,
+                "camera_size": self.camera_size,
+            }
+            if self.cameras is not None:
+                spec["cameras"] = list(self.cameras)
+            if self.proprio_keys is not None:
+                spec["proprio_keys"] = list(self.proprio_keys)
+            if self.goal is not None:
+                spec["goal"] = self.goal
+            elif spec["name"] == "robocasa":
+                spec["goal_source"] = self.goal_source
+            specs.append(spec)
+        return specs
 
     def depth_file(self, path: str) -> tuple[str, tuple[str, ...]]:
         """The file to read depth from for source ``path`` (replaying it first when it has none).
@@ -416,7 +498,7 @@ class RoboCasaDataModule(BaseDataModule):
             if keys
             else None
         )
-        goal = self.goal or ep_meta.get("lang") or ROBOSUITE_GOALS.get(env_name, f"Solve {env_name}.")
+        goal = self.goal or robocasa_goal(env_name, ep_meta.get("lang"), self.goal_source)
         return Episode(
             points=clouds,
             actions=actions,

@@ -9,13 +9,18 @@ A cache is a folder holding two files:
 
   | dataset | shape | dtype | meaning |
   |---|---|---|---|
-  | ``points`` | ``[sum N_t, 3]`` | ``int16`` | world-frame points quantised to 0.1 mm (range +-3.2767 m) |
+  | ``points`` | ``[sum N_t, 3]`` | ``int32`` | world-frame points quantised to 0.1 mm (range +-214 km) |
   | ``offsets`` | ``[T + 1]`` | ``int64`` | frame ``t`` owns rows ``offsets[t]:offsets[t+1]`` of ``points`` |
   | ``actions`` | ``[T, A]`` | ``float32`` | raw actions |
   | ``proprio`` | ``[T, P]`` | ``float32`` | optional proprioception |
   | ``target`` | ``[T, G]`` | ``float32`` | optional goal vector |
   | ``rgb`` | ``[T, V, H, W, 3]`` | ``uint8`` | optional camera images, one chunk per frame and camera |
-  | ``point_maps`` | ``[T, V, H, W, 3]`` | ``int16`` | optional point maps, 0.1 mm like ``points`` |
+  | ``point_maps`` | ``[T, V, H, W, 3]`` | ``int32`` | optional point maps, 0.1 mm like ``points`` |
+
+Coordinates are stored as ``int32`` steps of 0.1 mm, so nothing a depth camera sees is cropped or coarsened
+by the format (format ``v1`` used ``int16``, which cut everything outside +-3.2767 m away; a ``v1`` cache is
+rebuilt, never misread). Compression with byte shuffling keeps the extra high bytes nearly free.
+The manifest also records each episode's coordinate extents (``fourierpc data info`` prints them).
 
 The writer builds everything in a temporary sibling folder and renames it onto the target only when the
 ``with`` block ends without an exception, so a crash never leaves a half-written cache under the target
@@ -54,13 +59,13 @@ __all__ = [
     "normalize_params",
 ]
 
-CACHE_FORMAT = "fourierpc-cache-v1"
+CACHE_FORMAT = "fourierpc-cache-v2"
 """Format tag stored in every manifest; a cache with another tag is rebuilt."""
 
 POINT_SCALE = 1e-4
 """Quantisation step of stored coordinates in metres (0.1 mm)."""
 
-_INT16_MAX = 32767
+_QMAX = 2**31 - 1
 _MANIFEST = "manifest.json"
 _DATA = "episodes.h5"
 _POINT_CHUNK_ROWS = 16384
@@ -170,18 +175,18 @@ class Episode:
 
 
 def _quantize(values: np.ndarray, where: str) -> np.ndarray:
-    """Metres to int16 steps of ``POINT_SCALE``; out-of-range or non-finite values raise."""
+    """Metres to int32 steps of ``POINT_SCALE``; out-of-range or non-finite values raise."""
     values = np.asarray(values, dtype=np.float64)
     if not np.all(np.isfinite(values)):
         raise ValueError(f"{where}: coordinates hold NaN or inf")
     q = np.rint(values / POINT_SCALE)
-    if q.size and np.abs(q).max() > _INT16_MAX:
-        limit = _INT16_MAX * POINT_SCALE
+    if q.size and np.abs(q).max() > _QMAX:
+        limit = _QMAX * POINT_SCALE
         raise ValueError(
-            f"{where}: coordinate {np.abs(values).max():.4f} m is outside the cache range +-{limit:.4f} m "
+            f"{where}: coordinate {np.abs(values).max():.4f} m is outside the cache range +-{limit:.0f} m "
             "(crop the cloud or shift the world frame)"
         )
-    return q.astype(np.int16)
+    return q.astype(np.int32)
 
 
 def _dequantize(values: np.ndarray) -> np.ndarray:
@@ -269,6 +274,11 @@ class EpisodeWriter:
             "num_points": sizes.tolist(),
             "action_dim": int(actions.shape[1]),
         }
+        if len(quant):
+            record["extent"] = [
+                (quant.min(0).astype(np.float64) * POINT_SCALE).round(4).tolist(),
+                (quant.max(0).astype(np.float64) * POINT_SCALE).round(4).tolist(),
+            ]
         for name in ("proprio", "target"):
             value = getattr(episode, name)
             if value is not None:
@@ -395,6 +405,40 @@ class EpisodeCache:
         except CorruptCacheError:
             return False
         return params is None or manifest["params"] == normalize_params(params)
+
+    @staticmethod
+    def invalid_reason(path: str | os.PathLike[str], params: dict[str, Any] | None = None) -> str | None:
+        """Why ``path`` is not a usable cache (stamped with ``params`` when given), or ``None`` when it is.
+
+        Args:
+            path: The cache folder.
+            params: Expected stamp; ``None`` skips the stamp check.
+
+        Returns:
+            ``None`` for a valid cache, else one line naming the problem (missing, torn, an older format,
+            or built with other parameters: the keys that differ).
+        """
+        try:
+            manifest = _read_manifest(Path(path))
+        except CorruptCacheError as err:
+            return str(err)
+        if params is None:
+            return None
+        want = normalize_params(params)
+        have = manifest["params"]
+        if have == want:
+            return None
+        keys = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
+        return f"{path}: built with other parameters (differing keys: {', '.join(keys)})"
+
+    def extent(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Coordinate extents over every stored point, ``(min xyz, max xyz)`` in metres (``None``: no points)."""
+        boxes = [e["extent"] for e in self._episodes if "extent" in e]
+        if not boxes:
+            return None
+        lo = np.min([b[0] for b in boxes], axis=0)
+        hi = np.max([b[1] for b in boxes], axis=0)
+        return lo, hi
 
     @property
     def params(self) -> dict[str, Any]:

@@ -41,12 +41,14 @@ from fourierpc.types import Observation
 __all__ = [
     "MANISKILL_GOALS",
     "MOTION_PLANNING_TASKS",
+    "PAPER_TASKS",
     "PROPRIO_KEYS",
     "ManiSkillEnv",
     "depth_frame",
     "maniskill_demos_main",
     "maniskill_preprocessor",
     "make_maniskill_demos",
+    "demo_path",
     "pointcloud_frame",
     "proprio_from_obs",
     "resolve_target_actor",
@@ -61,6 +63,9 @@ MANISKILL_GOALS: dict[str, str] = {
     "PickCube-v1": "Pick up the cube and move it to the goal position.",
 }
 """Goal texts of the paper's ManiSkill3 tasks (appendix table); other ids get ``"Solve <id>."``."""
+
+PAPER_TASKS = ("PullCube-v1", "PushCube-v1", "PokeCube-v1", "RollBall-v1")
+"""The paper's four ManiSkill3 tasks; one multi-task policy is trained and evaluated on them."""
 
 MOTION_PLANNING_TASKS = ("PushCube-v1", "PullCube-v1", "PullCubeTool-v1")
 """Tasks whose demos come from ManiSkill's own motion-planning solvers (others use scripted experts)."""
@@ -213,7 +218,9 @@ def depth_frame(
     return points.reshape(-1, 3)[flat_valid], metres.reshape(-1)[flat_valid]
 
 
-def proprio_from_obs(obs: Mapping[str, Any], keys: Sequence[str] = PROPRIO_KEYS, index: Any = slice(None)) -> Tensor:
+def proprio_from_obs(
+    obs: Mapping[str, Any], keys: Sequence[str] = PROPRIO_KEYS, index: Any = slice(None)
+) -> Tensor | None:
     """Concatenate proprioception from a (nested) ManiSkill observation or a replayed ``obs`` group.
 
     Args:
@@ -222,11 +229,13 @@ def proprio_from_obs(obs: Mapping[str, Any], keys: Sequence[str] = PROPRIO_KEYS,
         index: Index applied to each array's first dimension (frames or envs).
 
     Returns:
-        ``[..., P]`` float32.
+        ``[..., P]`` float32, or ``None`` when ``keys`` is empty (no proprioception, as in the paper).
 
     Raises:
         KeyError: If a key is missing (the message lists the key).
     """
+    if not keys:
+        return None
     parts = []
     for key in keys:
         node: Any = obs
@@ -289,7 +298,7 @@ class ManiSkillEnv:
             [`resolve_target_actor`][fourierpc.sim.maniskill.resolve_target_actor]).
         drop_segmentation_ids: Segmentation ids removed from clouds (the plane removal already drops the
             table and ground; see [`segmentation_ids`][fourierpc.sim.maniskill.ManiSkillEnv.segmentation_ids]).
-        proprio_keys: Observation keys concatenated into ``proprio``.
+        proprio_keys: Observation keys concatenated into ``proprio``; ``[]``: none (``obs.proprio`` is ``None``).
         goal: Goal text (default: the paper's text for the task).
         device: Device of the returned observations.
         env_kwargs: Extra ``gym.make`` arguments.
@@ -406,8 +415,8 @@ class ManiSkillEnv:
             cloud = self.preprocessor.from_points(pts.cpu(), None if depth is None else depth.cpu(), self._generator)
             clouds.append(Observation(points=cloud[None]))
         out = Observation.collate(clouds)
-        proprio = proprio_from_obs(obs, self.proprio_keys).reshape(self.num_envs, -1)
-        out = out.replace(proprio=proprio, target=self.target())
+        proprio = proprio_from_obs(obs, self.proprio_keys)
+        out = out.replace(proprio=None if proprio is None else proprio.reshape(self.num_envs, -1), target=self.target())
         self.last_raw = {"xyzw": xyzw, "segmentation": seg, "extrinsic_cv": extr}
         return out.to(self.device)
 
@@ -523,6 +532,25 @@ def _run(cmd: list[str], what: str) -> None:
         raise RuntimeError(f"{what} failed (exit {proc.returncode}): {' '.join(cmd)}\n{tail}")
 
 
+def demo_path(out_dir: str | os.PathLike[str], env_id: str, control_mode: str = "pd_ee_delta_pos") -> Path:
+    """Where [`make_maniskill_demos`][fourierpc.sim.maniskill.make_maniskill_demos] writes a task's replayed demos.
+
+    ``<out_dir>/<env_id>/motionplanning/...`` for the tasks of ManiSkill's motion-planning solvers,
+    ``<out_dir>/<env_id>/scripted/...`` for the others; the file is
+    ``trajectory.pointcloud.<control_mode>.physx_cpu.h5``.
+
+    Args:
+        out_dir: The demos' root folder (``fourierpc demos maniskill --out``).
+        env_id: ManiSkill env id.
+        control_mode: Control mode of the replay.
+
+    Returns:
+        The path of the replayed point-cloud trajectory file.
+    """
+    kind = "motionplanning" if env_id in MOTION_PLANNING_TASKS else "scripted"
+    return Path(out_dir) / env_id / kind / f"trajectory.pointcloud.{control_mode}.physx_cpu.h5"
+
+
 def make_maniskill_demos(
     env_id: str,
     num: int,
@@ -576,7 +604,7 @@ def make_maniskill_demos(
     cmd += ["-c", control_mode, "--shader", "minimal", "--save-traj", "-b", "physx_cpu", "--use-first-env-state"]
     cmd += ["--num-envs", str(num_procs)]
     _run(cmd, f"replaying {source} to point clouds")
-    replayed = source.with_name(f"{source.stem}.pointcloud.{control_mode}.physx_cpu.h5")
+    replayed = demo_path(out_dir, env_id, control_mode)
     if not replayed.is_file():
         raise FileNotFoundError(f"the replay tool did not write {replayed}")
     info.update(source=str(source), replayed=str(replayed))
@@ -599,24 +627,38 @@ def maniskill_demos_main(argv: list[str]) -> int:
             "clouds with ManiSkill's replay tool and build the episode cache."
         ),
     )
-    parser.add_argument("--env", default="PushCube-v1", help="ManiSkill3 env id")
-    parser.add_argument("--num", type=int, default=100, help="successful demonstrations to make")
+    parser.add_argument(
+        "--env",
+        default="PushCube-v1",
+        help="ManiSkill3 env id, a comma-separated list of ids, or 'all' (the paper's four tasks: "
+        + ", ".join(PAPER_TASKS)
+        + ")",
+    )
+    parser.add_argument("--num", type=int, default=100, help="successful demonstrations to make (per task)")
     parser.add_argument("--out", default="data/maniskill", help="output folder")
-    parser.add_argument("--cache-dir", default=None, help="episode cache (default <out>/<env>/cache)")
+    parser.add_argument("--cache-dir", default=None, help="episode cache of one task (default <out>/<env>/cache)")
     parser.add_argument("--num-procs", type=int, default=1, help="worker processes of ManiSkill's tools")
     parser.add_argument("--seed", type=int, default=0, help="first seed of the scripted experts")
     parser.add_argument("--no-cache", action="store_true", help="stop after the point-cloud replay")
     args = parser.parse_args(argv)
-    info = make_maniskill_demos(args.env, args.num, args.out, num_procs=args.num_procs, seed=args.seed)
-    print(
-        f"{args.env}: {args.num} demos ({info['attempts']} attempts, expert success rate "
-        f"{info['success_rate']:.2f}); point clouds in {info['replayed']}"
-    )
-    if not args.no_cache:
-        from fourierpc.data.maniskill import ManiSkillDataModule
+    envs = list(PAPER_TASKS) if args.env.strip() == "all" else [e.strip() for e in args.env.split(",") if e.strip()]
+    if not envs:
+        parser.error("--env: give an env id, a comma-separated list or 'all'")
+    if args.num < 1:
+        parser.error(f"--num must be >= 1, got {args.num}")
+    if args.cache_dir is not None and len(envs) > 1:
+        parser.error("--cache-dir names one task's cache; leave it out with several tasks (<out>/<env>/cache each)")
+    for env_id in envs:
+        info = make_maniskill_demos(env_id, args.num, args.out, num_procs=args.num_procs, seed=args.seed)
+        print(
+            f"{env_id}: {args.num} demos ({info['attempts']} attempts, expert success rate "
+            f"{info['success_rate']:.2f}); point clouds in {info['replayed']}"
+        )
+        if not args.no_cache:
+            from fourierpc.data.maniskill import ManiSkillDataModule
 
-        cache_dir = args.cache_dir or str(Path(args.out) / args.env / "cache")
-        dm = ManiSkillDataModule(paths=[info["replayed"]], cache_dir=cache_dir, num_demos=None)
-        dm.prepare_data()
-        print(f"episode cache: {cache_dir}")
+            cache_dir = args.cache_dir or str(Path(args.out) / env_id / "cache")
+            dm = ManiSkillDataModule(paths=[info["replayed"]], cache_dir=cache_dir, num_demos=None)
+            dm.prepare_data()
+            print(f"episode cache: {cache_dir}")
     return 0

@@ -40,7 +40,12 @@ from fourierpc.geometry import PointCloudPreprocessor
 from fourierpc.types import Observation
 
 __all__ = [
+    "ROBOCASA_ABLATION_TASKS",
     "ROBOCASA_CAMERAS",
+    "ROBOCASA_DYNAMIC_GOALS",
+    "ROBOCASA_GOALS",
+    "ROBOCASA_TASKS",
+    "robocasa_goal",
     "ROBOSUITE_CAMERAS",
     "ROBOSUITE_GOALS",
     "RoboCasaEnv",
@@ -73,6 +78,68 @@ ROBOSUITE_GOALS: dict[str, str] = {
 }
 """Goal texts of robosuite tasks (RoboCasa episodes carry their own in ``ep_meta["lang"]``)."""
 
+ROBOCASA_GOALS: dict[str, str] = {
+    "CoffeeServeMug": "Remove the mug from the holder and place it on the counter.",
+    "CoffeeSetupMug": "Place the mug into the coffee machine's mug holder.",
+    "CoffeePressButton": "Press the button to pour coffee into the mug.",
+    "TurnOnMicrowave": "Start the microwave by pressing the start button.",
+    "TurnOffMicrowave": "Stop the microwave by pressing the stop button.",
+    "TurnOnSinkFaucet": "Turn on the sink faucet to start water flow.",
+    "TurnOffSinkFaucet": "Turn off the sink faucet to stop water flow.",
+    "TurnSinkSpout": "Rotate the sink spout.",
+    "TurnOnStove": "Turn on a specific stove burner by twisting its knob.",
+    "TurnOffStove": "Turn off a specific stove burner by twisting its knob.",
+    "OpenDrawer": "Open a drawer.",
+    "CloseDrawer": "Close a drawer.",
+    "OpenSingleDoor": "Open a microwave door or a cabinet with a single door.",
+    "CloseSingleDoor": "Close a microwave door or a cabinet with a single door.",
+    "OpenDoubleDoor": "Open a cabinet with two opposite-facing doors.",
+    "CloseDoubleDoor": "Close a cabinet with two opposite-facing doors.",
+}
+"""Goal texts of the paper's 16 RoboCasa tasks (appendix table "RoboCasa evaluation tasks")."""
+
+ROBOCASA_TASKS = tuple(ROBOCASA_GOALS)
+"""The paper's 16 RoboCasa atomic tasks (all but the 8 pick-and-place tasks and NavigateKitchen)."""
+
+ROBOCASA_ABLATION_TASKS = (
+    "CoffeePressButton",
+    "TurnOnMicrowave",
+    "TurnOffMicrowave",
+    "TurnOnSinkFaucet",
+    "TurnOffSinkFaucet",
+    "TurnSinkSpout",
+    "TurnOnStove",
+    "TurnOffStove",
+)
+"""The 8-task subset of the paper's ablations (the Pressing Buttons, Turning Levers and Twisting Knobs groups)."""
+
+ROBOCASA_DYNAMIC_GOALS = frozenset({"TurnSinkSpout", "TurnOnStove", "TurnOffStove"})
+"""Tasks whose goal varies per episode (the paper notes it): their text comes from the episode's ``ep_meta``."""
+
+
+def robocasa_goal(task: str, episode_lang: str | None = None, source: str = "paper") -> str:
+    """The goal text of a RoboCasa episode.
+
+    Args:
+        task: RoboCasa task name.
+        episode_lang: The episode's own text (``ep_meta["lang"]``), if any.
+        source: ``"paper"``: the paper's table text, except for the tasks in ``ROBOCASA_DYNAMIC_GOALS``
+            (which burner, which direction), which keep the episode's text; ``"episode"``: the episode's
+            text wherever it has one.
+
+    Returns:
+        The text.
+
+    Raises:
+        ValueError: If ``source`` is unknown.
+    """
+    if source not in ("paper", "episode"):
+        raise ValueError(f"robocasa_goal: source must be 'paper' or 'episode', got {source!r}")
+    if source == "paper" and task in ROBOCASA_GOALS and not (task in ROBOCASA_DYNAMIC_GOALS and episode_lang):
+        return ROBOCASA_GOALS[task]
+    return str(episode_lang or ROBOCASA_GOALS.get(task) or ROBOSUITE_GOALS.get(task, f"Solve {task}."))
+
+
 PROPRIO_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 """robosuite observation keys concatenated into ``Observation.proprio`` (3 + 4 + 2 = 9)."""
 
@@ -83,10 +150,10 @@ _WARMED: set[str] = set()  # per-process record of numba warm-ups (each process 
 
 
 def robocasa_preprocessor(**overrides: Any) -> PointCloudPreprocessor:
-    """The paper's RoboCasa preprocessing (10 m max depth, 32768 random points, 1 cm voxels, no table removal).
+    """The paper's RoboCasa preprocessing (10 m max depth, 32768 random points, 1 cm voxels, no crop, no table removal).
 
-    The box ``[-3.2, 3.2]^2 x [-0.1, 3.2]`` only bounds the cloud to the episode cache's coordinate range
-    (+-3.27 m); points beyond 10 m of depth are gone before it.
+    Nothing is cropped, as in the paper: every point within 10 m of depth reaches the policy (the episode
+    cache stores coordinates to 0.1 mm over +-214 km, so its format cuts nothing off either).
 
     Args:
         **overrides: Constructor arguments of ``PointCloudPreprocessor`` to change.
@@ -96,8 +163,6 @@ def robocasa_preprocessor(**overrides: Any) -> PointCloudPreprocessor:
     """
     params: dict[str, Any] = dict(
         max_depth=10.0,
-        crop_min=(-3.2, -3.2, -0.1),
-        crop_max=(3.2, 3.2, 3.2),
         table_height=None,
         num_random=32768,
         voxel_size=0.01,
@@ -243,6 +308,8 @@ def _proprio(obs: dict[str, Any], keys: Sequence[str]) -> np.ndarray:
     missing = [k for k in keys if k not in obs]
     if missing:
         raise KeyError(f"robosuite observation lacks {missing} (has {sorted(obs)})")
+    if not keys:  # no proprioception (the paper's policies see none)
+        return np.zeros(0, dtype=np.float32)
     return np.concatenate([np.asarray(obs[k], dtype=np.float32).reshape(-1) for k in keys])
 
 
@@ -256,7 +323,7 @@ class RobosuiteEnv:
         camera_size: Square render size in pixels.
         preprocessor: Point-cloud preprocessing (default [`robocasa_preprocessor`][fourierpc.sim.robosuite.robocasa_preprocessor]).
         max_episode_steps: Truncation limit.
-        proprio_keys: Observation keys concatenated into ``proprio``.
+        proprio_keys: Observation keys concatenated into ``proprio``; ``[]``: none (``obs.proprio`` is ``None``).
         action_dims: Keep only the first ``action_dims`` action entries given to ``step`` (others are
             zero); ``None`` uses the env's full action.
         goal: Goal text (default: [`ROBOSUITE_GOALS`][fourierpc.sim.robosuite.ROBOSUITE_GOALS] or the
@@ -319,7 +386,7 @@ class RobosuiteEnv:
         cloud = self.preprocessor.from_depth(
             torch.from_numpy(depth), torch.from_numpy(k), torch.from_numpy(t), generator=self._generator
         )
-        proprio = torch.from_numpy(_proprio(obs, self.proprio_keys))[None]
+        proprio = torch.from_numpy(_proprio(obs, self.proprio_keys))[None] if self.proprio_keys else None
         return Observation(points=cloud[None], proprio=proprio)
 
     def reset(self, seed: int | None = None) -> Observation:
@@ -385,8 +452,13 @@ class RoboCasaEnv(RobosuiteEnv):
         max_episode_steps: Truncation limit.
         action_dims: Policy action size; the paper uses RoboCasa's first 7 entries (eef position,
             rotation, gripper), the base entries stay zero.
-        goal: Goal text (default: the episode's ``ep_meta["lang"]``).
+        goal: Goal text (default: see ``goal_source``).
         env_kwargs: More ``robosuite.make`` arguments (layout and style ids, ...).
+        proprio_keys: Observation keys concatenated into ``proprio`` (RoboCasa's base-relative ones by
+            default; ``[]``: none, as the paper's policies).
+        goal_source: Without ``goal``: ``"paper"`` (the paper's table text, the episode's own for the tasks
+            whose goal varies) or ``"episode"`` (``ep_meta["lang"]``); see
+            [`robocasa_goal`][fourierpc.sim.robosuite.robocasa_goal]. Match the training data's.
     """
 
     name = "robocasa"
@@ -402,8 +474,13 @@ class RoboCasaEnv(RobosuiteEnv):
         action_dims: int | None = 7,
         goal: str | None = None,
         env_kwargs: dict[str, Any] | None = None,
+        proprio_keys: Sequence[str] = ROBOCASA_PROPRIO_KEYS,
+        goal_source: str = "paper",
     ) -> None:
         import_robocasa()
+        if goal_source not in ("paper", "episode"):
+            raise ValueError(f"RoboCasaEnv: goal_source must be 'paper' or 'episode', got {goal_source!r}")
+        self.goal_source = goal_source
         super().__init__(
             env_name=env_name,
             robots=robots,
@@ -411,11 +488,17 @@ class RoboCasaEnv(RobosuiteEnv):
             camera_size=camera_size,
             preprocessor=preprocessor,
             max_episode_steps=max_episode_steps,
-            proprio_keys=ROBOCASA_PROPRIO_KEYS,
+            proprio_keys=proprio_keys,
             action_dims=action_dims,
             goal=goal,
             env_kwargs=env_kwargs,
         )
+
+    def _episode_goal(self) -> str:
+        if self._goal_override is not None:
+            return self._goal_override
+        meta = self._env.get_ep_meta() if hasattr(self._env, "get_ep_meta") else {}
+        return robocasa_goal(self.env_name, meta.get("lang"), self.goal_source)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -102,30 +102,43 @@ class PointJitter(nn.Module, ABC):
 
 
 class VariableJitter(PointJitter):
-    """VariableJitter: per cloud ``sigma ~ U(0, sigma_max)``, then per-point noise ``N(0, sigma^2)``.
+    """VariableJitter: per cloud a noise scale ``sigma ~ U(0, sigma_max)``, then per-point noise of that scale.
 
-    The paper's augmentation (``sigma_max`` 5 mm on ManiSkill, 2 mm on RoboCasa, 1 mm on the real robot).
+    The paper's augmentation (``sigma_max`` 5 mm on ManiSkill, 2 mm on RoboCasa, 1 mm on the real robot),
+    after the source it cites (Gyenes et al. 2025): each cloud draws its own half-width ``sigma`` and every
+    coordinate of every point moves by ``U(-sigma, sigma)`` (``distribution="uniform"``, the default).
+    ``distribution="gaussian"`` moves it by ``N(0, sigma^2)`` instead (fourierpc before v0.4; the precision
+    task's configs keep it, since their learning curves were measured with it).
 
     Args:
         sigma_max: Largest noise scale in metres.
         train_only: Act only in training mode.
         seed: Seed of the module's own generator, or ``None``.
+        distribution: ``"uniform"`` (the paper's) or ``"gaussian"``.
+
+    Raises:
+        ValueError: If ``sigma_max`` is negative or ``distribution`` is unknown.
 
     Example:
         >>> import torch
         >>> jitter = VariableJitter(0.005, seed=0)
-        >>> jitter(torch.zeros(2, 4, 3)).abs().max() < 0.05
-        tensor(True)
+        >>> bool(jitter(torch.zeros(2, 4, 3)).abs().max() <= 0.005)
+        True
     """
 
-    def __init__(self, sigma_max: float = 0.005, train_only: bool = True, seed: int | None = None) -> None:
+    def __init__(
+        self, sigma_max: float = 0.005, train_only: bool = True, seed: int | None = None, distribution: str = "uniform"
+    ) -> None:
         super().__init__(train_only, seed)
         if not sigma_max >= 0:
             raise ValueError(f"VariableJitter: sigma_max must be >= 0, got {sigma_max}")
+        if distribution not in ("uniform", "gaussian"):
+            raise ValueError(f"VariableJitter: distribution must be 'uniform' or 'gaussian', got {distribution!r}")
         self.sigma_max = float(sigma_max)
+        self.distribution = distribution
 
     def noise(self, points: Tensor, generator: torch.Generator | None) -> Tensor:
-        """Per-cloud scale times standard normal noise.
+        """Per-cloud scale times unit noise (uniform in ``[-1, 1)`` or standard normal).
 
         Args:
             points: ``[B, N, 3]`` (one scale per cloud) or ``[N, 3]`` (one scale).
@@ -136,7 +149,11 @@ class VariableJitter(PointJitter):
         """
         lead = points.shape[:-2]
         sigma = torch.rand(lead + (1, 1), generator=generator, device=points.device) * self.sigma_max
-        return sigma * torch.randn(points.shape, generator=generator, device=points.device)
+        if self.distribution == "uniform":
+            unit = torch.rand(points.shape, generator=generator, device=points.device) * 2.0 - 1.0
+        else:
+            unit = torch.randn(points.shape, generator=generator, device=points.device)
+        return sigma * unit
 
 
 class UniformJitter(PointJitter):

@@ -50,7 +50,10 @@ def write_cache(path: str | os.PathLike[str], params: dict[str, Any] | None = No
     return Path(path)
 
 
-SHIPPED_TRANSFORM = {"class_path": "fourierpc.transforms.VariableJitter", "init_args": {"sigma_max": 0.001}}
+SHIPPED_TRANSFORM = {
+    "class_path": "fourierpc.transforms.VariableJitter",
+    "init_args": {"sigma_max": 0.001, "distribution": "gaussian"},
+}
 """The training augmentation of the shipped ``precision.yaml``."""
 
 

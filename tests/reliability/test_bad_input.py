@@ -162,7 +162,7 @@ def test_coordinates_beyond_the_fourier_range_warn_with_the_range() -> None:
         (lambda e: e.actions.__setitem__((3, 0), np.nan), "key 'actions' holds NaN or inf"),
         (lambda e: e.proprio.__setitem__((0, 0), np.inf), "key 'proprio' holds NaN or inf"),
         (lambda e: setattr(e, "rgb", np.zeros((8, 1, 4, 4, 3), np.float32)), "key 'rgb' must be uint8"),
-        (lambda e: e.points.__setitem__(0, e.points[0] + 10.0), "outside the cache range"),
+        (lambda e: e.points.__setitem__(0, e.points[0] + 1.0e6), "outside the cache range"),
     ],
 )
 def test_malformed_episode_is_refused_with_episode_and_key(tmp_path: Path, change, message: str) -> None:  # noqa: ANN001

@@ -122,7 +122,7 @@ def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path: Path, ref
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("augment", "workers"), [(False, 0)])  # workers > 0: not exact yet (reliability page)
+@pytest.mark.parametrize(("augment", "workers"), [(False, 0), (True, 2), (False, 2)])
 def test_sigkill_resume_is_exact_with_and_without_augmentation_and_workers(
     tmp_path: Path, tmp_path_factory: pytest.TempPathFactory, augment: bool, workers: int
 ) -> None:
@@ -192,7 +192,10 @@ def test_epoch_sampler_order_depends_only_on_seed_and_epoch() -> None:
     assert list(a) == full  # the skip applies to one iteration only
 
 
-def test_datamodule_resumes_mid_epoch_from_its_state(tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [0, 2])
+def test_datamodule_resumes_mid_epoch_from_its_state(tmp_path: Path, workers: int) -> None:
+    """The resumed loader continues the epoch's permutation, also with worker processes, which draw their
+    first indices at ``iter()``, before Lightning's ``set_epoch`` (so the test never calls it on ``rest``)."""
     from types import SimpleNamespace
 
     write_cache(tmp_path / "cache")
@@ -206,12 +209,14 @@ def test_datamodule_resumes_mid_epoch_from_its_state(tmp_path: Path) -> None:
         dm.on_after_batch_transfer(batch, 0)
     state = dm.state_dict()
     assert state == {"train_progress": {"epoch": 1, "batches": 3}}
-    resumed = BaseDataModule(str(tmp_path / "cache"), horizon=4, batch_size=4, num_workers=0, val_fraction=0.2)
+    resumed = BaseDataModule(
+        str(tmp_path / "cache"), horizon=4, batch_size=4, num_workers=workers, val_fraction=0.2,
+        persistent_workers=False,
+    )  # fmt: skip
     resumed.setup("fit")
     resumed.trainer = SimpleNamespace(training=True, current_epoch=1, world_size=1)
     resumed.load_state_dict(state)
     rest = resumed.train_dataloader()
-    rest.sampler.set_epoch(1)
     rest_batches = list(rest)
     assert len(rest) == len(loader)  # Lightning keeps counting batches of the full epoch
     assert len(rest_batches) == len(batches) - 3
