@@ -2,7 +2,7 @@
 # extends: precision.yaml
 # Measured in the learning-curve study (docs: guide/learning.md; run T at step 8,000, trained side by side
 # with one thread): 36/50 (72%), median 1.8 mm; precision_long_noff.yaml, its Cartesian counterpart at the
-# same budget (run U): 21/50 (42%), 3.0 mm.
+# same budget (run U): 21/50 (42%), 3.0 mm. Training seed 1: 33/50 against 12/50 (the study on that page).
 trainer:
   max_steps: 8000
   default_root_dir: runs/precision_long
