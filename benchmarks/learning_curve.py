@@ -106,6 +106,12 @@ def _env_of(data: dict[str, Any]) -> dict[str, Any]:
     return {"name": "precision"}
 
 
+def curve_path(run: Path, step: int, action_steps: int, seed: int, episodes: int, env_kwargs: dict) -> Path:
+    """The rollout JSON of one checkpoint, ``action_steps`` value, episode set and env override of a run."""
+    tag = "".join(f"_{key}{value}" for key, value in sorted(env_kwargs.items()))
+    return run / "curve" / f"step{step:06d}_a{action_steps}_seed{seed}_n{episodes}{tag}.json"
+
+
 def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
     """Evaluate every checkpoint of ``run`` at every ``--action-steps`` value; returns the curve rows."""
     import torch
@@ -121,8 +127,7 @@ def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
             continue
         policy = env = None
         for k in args.action_steps:
-            tag = "".join(f"_{key}{value}" for key, value in sorted(args.env_kwargs.items()))
-            out = run / "curve" / f"step{step:06d}_a{k}_seed{args.seed}_n{args.episodes}{tag}.json"
+            out = curve_path(run, step, k, args.seed, args.episodes, args.env_kwargs)
             if out.exists():
                 result = read_results(out)
             else:
@@ -236,11 +241,8 @@ def study(args: argparse.Namespace) -> int:
             success, dist, per_seed = [], [], []
             for run in runs:
                 evaluate_run(run, ns)
-                tag = "".join(f"_{k}{v}" for k, v in sorted(ns.env_kwargs.items()))
                 res = read_results(
-                    run
-                    / "curve"
-                    / f"step{args.step:06d}_a{args.action_steps}_seed{args.seed}_n{args.episodes}{tag}.json"
+                    curve_path(run, args.step, args.action_steps, args.seed, args.episodes, ns.env_kwargs)
                 )
                 s = [float(e.success) for e in res.episodes]
                 success.append([s])

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import warnings
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ __all__ = [
     "EpisodeDataset",
     "EpochSampler",
     "collate_samples",
+    "resolve_sources",
     "split_episodes",
 ]
 
@@ -56,6 +57,45 @@ def split_episodes(num_episodes: int, val_fraction: float, seed: int) -> tuple[l
     n_val = min(n_val, num_episodes - 1)
     perm = np.random.default_rng(seed).permutation(num_episodes)
     return sorted(perm[n_val:].tolist()), sorted(perm[:n_val].tolist())
+
+
+def resolve_sources(
+    owner: str,
+    paths: str | os.PathLike[str] | Sequence[str] | None,
+    tasks: Sequence[str] | None,
+    path_of: Callable[[str], str | os.PathLike[str]],
+) -> tuple[list[str] | None, list[str]]:
+    """The source files of a datamodule given either its files or its task names (exactly one of the two).
+
+    Args:
+        owner: Class name for the error messages.
+        paths: Source files (one path or a list), or ``None``.
+        tasks: Task names, or ``None``; each task's file is ``path_of(task)``.
+        path_of: Where a task's file lies.
+
+    Returns:
+        ``(tasks or None, paths)``, both as lists of strings.
+
+    Raises:
+        ValueError: If both or neither are given, ``tasks`` is empty or repeats a name, or ``paths`` is empty.
+    """
+    if (paths is None) == (tasks is None):
+        raise ValueError(
+            f"{owner}: give either paths (source files) or tasks (task names), not both or neither "
+            f"(got paths={paths!r}, tasks={tasks!r}); the shipped configs set tasks: train on your own files "
+            "with --data.init_args.tasks=null --data.init_args.paths='[...]'"
+        )
+    if tasks is not None:
+        if isinstance(tasks, str) or not tasks:
+            raise ValueError(f"{owner}: tasks must be a non-empty list of task names, got {tasks!r}")
+        names = [str(t) for t in tasks]
+        if len(set(names)) != len(names):
+            raise ValueError(f"{owner}: tasks lists a task twice: {names}")
+        return names, [str(path_of(t)) for t in names]
+    files = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths or []]
+    if not files:
+        raise ValueError(f"{owner}: paths is empty")
+    return None, files
 
 
 class EpochSampler(Sampler[int]):

@@ -33,7 +33,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from fourierpc.data.base import BaseDataModule
+from fourierpc.data.base import BaseDataModule, resolve_sources
 from fourierpc.data.store import Episode, EpisodeWriter
 from fourierpc.geometry import PointCloudPreprocessor
 from fourierpc.sim.maniskill import (
@@ -168,24 +168,7 @@ class ManiSkillDataModule(BaseDataModule):
         pin_memory: bool = False,
         persistent_workers: bool = True,
     ) -> None:
-        if (paths is None) == (tasks is None):
-            raise ValueError(
-                f"ManiSkillDataModule: give either paths (trajectory files) or tasks (env ids), not both or neither "
-                f"(got paths={paths!r}, tasks={tasks!r}); the shipped configs set tasks: train on your own files "
-                "with --data.init_args.tasks=null --data.init_args.paths='[...]'"
-            )
-        if tasks is not None:
-            if isinstance(tasks, str) or not tasks:
-                raise ValueError(f"ManiSkillDataModule: tasks must be a non-empty list of env ids, got {tasks!r}")
-            self.task_ids: list[str] | None = [str(t) for t in tasks]
-            if len(set(self.task_ids)) != len(self.task_ids):
-                raise ValueError(f"ManiSkillDataModule: tasks lists an env id twice: {self.task_ids}")
-            self.paths = [str(demo_path(root, t)) for t in self.task_ids]
-        else:
-            self.task_ids = None
-            self.paths = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths or []]
-        if not self.paths:
-            raise ValueError("ManiSkillDataModule: paths is empty")
+        self.task_ids, self.paths = resolve_sources("ManiSkillDataModule", paths, tasks, lambda t: demo_path(root, t))
         self.root = str(root)
         default_cache = str(Path(root) / "cache") if tasks is not None else self.paths[0] + ".cache"
         super().__init__(

@@ -266,7 +266,7 @@ class PrecisionDataModule(BaseDataModule):
 
         Checkpoints thereby say which env evaluates them (``{"name": "precision", **eval_env_kwargs()}``).
         """
-        return {**super().state_dict(), "eval_env": {"name": self.env_name, **self.eval_env_kwargs()}}
+        return {**super().state_dict(), "eval_env": self.eval_envs()[0]}
 
     def train_tasks(self) -> list[str]:
         """The tasks trained on: ``["precision"]``."""

@@ -34,7 +34,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from fourierpc.data.base import BaseDataModule
+from fourierpc.data.base import BaseDataModule, resolve_sources
 from fourierpc.data.store import Episode, EpisodeWriter
 from fourierpc.geometry import PointCloudPreprocessor
 from fourierpc.sim.robosuite import (
@@ -286,24 +286,9 @@ class RoboCasaDataModule(BaseDataModule):
         pin_memory: bool = False,
         persistent_workers: bool = True,
     ) -> None:
-        if (paths is None) == (tasks is None):
-            raise ValueError(
-                f"RoboCasaDataModule: give either paths (demo files) or tasks (task names), not both or neither "
-                f"(got paths={paths!r}, tasks={tasks!r}); the shipped configs set tasks: train on your own files "
-                "with --data.init_args.tasks=null --data.init_args.paths='[...]'"
-            )
-        if tasks is not None:
-            if isinstance(tasks, str) or not tasks:
-                raise ValueError(f"RoboCasaDataModule: tasks must be a non-empty list of task names, got {tasks!r}")
-            self.task_names: list[str] | None = [str(t) for t in tasks]
-            if len(set(self.task_names)) != len(self.task_names):
-                raise ValueError(f"RoboCasaDataModule: tasks lists a task twice: {self.task_names}")
-            self.paths = [str(Path(root) / t / "demo.hdf5") for t in self.task_names]
-        else:
-            self.task_names = None
-            self.paths = [str(paths)] if isinstance(paths, (str, os.PathLike)) else [str(p) for p in paths or []]
-        if not self.paths:
-            raise ValueError("RoboCasaDataModule: paths is empty")
+        self.task_names, self.paths = resolve_sources(
+            "RoboCasaDataModule", paths, tasks, lambda t: Path(root) / t / "demo.hdf5"
+        )
         if goal_source not in ("paper", "episode"):
             raise ValueError(f"RoboCasaDataModule: goal_source must be 'paper' or 'episode', got {goal_source!r}")
         self.goal_source = goal_source
