@@ -6,7 +6,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 DEMO_EXTRAS := text,fast
-TEST_EXTRAS := dev,docs,tutorials,text,clip,maniskill,robosuite
+TEST_EXTRAS := dev,docs,tutorials,text,clip,maniskill,robosuite,import
 HASH := $(shell cat pyproject.toml .ci/constraints.txt | cksum | cut -d' ' -f1)
 SIMENV := $(VENV)/sim-env.sh
 PIP := $(BIN)/python -m pip install -q -c .ci/constraints.txt "torch==2.14.1" "torchvision==0.29.1"

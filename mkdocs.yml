@@ -58,6 +58,7 @@ nav:
       - Policy: guide/policy.md
       - Deploy on a robot: guide/deploy.md
       - Data: guide/data.md
+      - Bring your own data: guide/byod.md
       - Built-in precision task: guide/precision-task.md
       - Policies that learn: guide/learning.md
       - Simulation and rollouts: guide/simulation.md

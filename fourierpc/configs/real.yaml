@@ -11,6 +11,8 @@
 #
 # Usage: fourierpc fit --config real.yaml --data.init_args.recording_dir /path/to/recording
 #        (record in the format of docs/guide/data.md; `fourierpc data check PATH` validates it first)
+#        fourierpc fit --config real.yaml --data.init_args.paths [bags/] --data.init_args.mapping rig.yaml
+#        (ROS bags, DP3 zarr stores, LeRobot v3 folders: docs/guide/byod.md)
 seed_everything: 0
 trainer:
   max_epochs: 50
@@ -71,7 +73,9 @@ model:
 data:
   class_path: fourierpc.data.RealRobotDataModule
   init_args:
-    recording_dir: data/real/recording     # set to your recording
+    recording_dir: null                    # set to your recording (or `paths`, a list of them)
+    paths: null                            # several recordings / ROS bags / DP3 zarr stores / LeRobot folders
+    mapping: null                          # the mapping YAML of a ROS bag, DP3 or LeRobot source (docs: Bring your own data)
     cameras: null                          # all cameras of the recording (the paper: left, right, wrist)
     max_depth: 2.0
     crop_min: [-0.5, -0.7, -0.05]          # workspace box in the robot base frame, metres: set to yours

@@ -231,7 +231,7 @@ def _config_preprocessor(config: str) -> Any:
     return default_preprocessor(**args)
 
 
-def _check(path: Path, preprocessor: Any = None) -> int:
+def _check(path: Path, preprocessor: Any = None, mapping: str | None = None, source_format: str | None = None) -> int:
     if _is_cache(path):
         try:
             cache = EpisodeCache(path)
@@ -246,7 +246,7 @@ def _check(path: Path, preprocessor: Any = None) -> int:
         return 0
     from fourierpc.data.real import check_recording
 
-    problems = check_recording(path, preprocessor if preprocessor is not None else True)
+    problems = check_recording(path, preprocessor if preprocessor is not None else True, mapping, source_format)
     for p in problems:
         print(p)
     errors = sum(p.severity == "error" for p in problems)
@@ -256,6 +256,8 @@ def _check(path: Path, preprocessor: Any = None) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from fourierpc.data.imports import FORMATS
+
     parser = argparse.ArgumentParser(prog="fourierpc data", description="Inspect, view, validate and convert data.")
     sub = parser.add_subparsers(dest="action", required=True)
     p = sub.add_parser("info", help="Summary: episodes, frames, tasks, goal texts, action ranges, cloud sizes.")
@@ -270,16 +272,34 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-depth", type=float, default=2.0)
     p.add_argument("--voxel-size", type=float, default=0.01)
     p.add_argument("--num-random", type=int, default=32768)
-    p = sub.add_parser("check", help="Validate a recording or cache; report every problem with file and frame.")
+    p = sub.add_parser(
+        "check", help="Validate a recording, imported source or cache; report every problem with file and frame."
+    )
     p.add_argument("path")
+    p.add_argument(
+        "--from", dest="source_format", choices=FORMATS, default=None, help="source format (default: detected)"
+    )
+    p.add_argument("--mapping", default=None, help="mapping YAML of a ROS bag / DP3 / LeRobot source")
     p.add_argument(
         "--config",
         default=None,
         help="check every frame with the preprocessing of this config's datamodule (default: real-robot defaults)",
     )
-    p = sub.add_parser("convert", help="Convert a plain frame folder (PNG/NPY + JSON) to the HDF5 recording format.")
+    p = sub.add_parser(
+        "convert",
+        help="Convert a plain frame folder, ROS bag(s), DP3 zarr store or LeRobot v3 folder to the HDF5 recording format.",
+    )
     p.add_argument("src")
-    p.add_argument("dst")
+    p.add_argument("dst", nargs="?", default=None, help="output folder (or --out)")
+    p.add_argument("--out", default=None, help="output folder")
+    p.add_argument(
+        "--from",
+        dest="source_format",
+        choices=("folder", *FORMATS),
+        default=None,
+        help="source format (default: detected)",
+    )
+    p.add_argument("--mapping", default=None, help="mapping YAML: which topic/key is which camera, state, action")
     p.add_argument("--overwrite", action="store_true")
     return parser
 
@@ -319,15 +339,31 @@ def data_main(argv: list[str]) -> int:
             return 0
         if args.action == "check":
             pre = _config_preprocessor(args.config) if args.config else None
-            return _check(Path(args.path), pre)
-        from fourierpc.data.real import convert_folder
+            return _check(Path(args.path), pre, args.mapping, args.source_format)
+        out = args.out or args.dst
+        if out is None:
+            print("fourierpc data convert: error: give the output folder (DST or --out)", file=sys.stderr)
+            return 2
+        from fourierpc.data.imports import convert, detect_format
 
-        files = convert_folder(args.src, args.dst, overwrite=args.overwrite)
-        print(f"wrote {len(files)} episodes to {args.dst}")
+        fmt = args.source_format or detect_format(args.src) or "folder"
+        if fmt == "folder":
+            from fourierpc.data.real import convert_folder
+
+            files = convert_folder(args.src, out, overwrite=args.overwrite)
+            print(f"wrote {len(files)} episodes to {out}")
+            return 0
+        files, report = convert(args.src, out, fmt, args.mapping, overwrite=args.overwrite)
+        for problem in report.problems[:50]:
+            print(problem)
+        if len(report.problems) > 50:
+            print(f"... and {len(report.problems) - 50} more")
+        print(report.summary())
+        print(f"wrote {len(files)} episodes to {out}")
         return 0
     except (IndexError, FileExistsError) as err:  # an --episode / --frame outside the data, an existing output
         print(f"fourierpc data {args.action}: error: {err}", file=sys.stderr)
         return 2
-    except (RecordingError, CorruptCacheError, EmptyCloudError) as err:  # the data itself is unusable
+    except (RecordingError, CorruptCacheError, EmptyCloudError, ImportError) as err:  # unusable data or no reader
         print(f"fourierpc data {args.action}: error: {err}", file=sys.stderr)
         return 1

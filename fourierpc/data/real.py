@@ -20,6 +20,7 @@
 | ``cameras/<cam>/intrinsics`` | ``(3, 3)`` | pinhole ``K`` of the depth image |
 | ``cameras/<cam>/extrinsics`` | ``(4, 4)`` or ``(T, 4, 4)`` | camera-to-world, OpenCV axes (x right, y down, z forward); per frame for a moving (in-hand) camera |
 | attr ``cameras/<cam>.pixel_center`` | float, default 0.0 | where ``K`` puts a pixel's centre: 0.0 for OpenCV/ROS/RealSense/ZED calibrations (pixel ``(u, v)`` centred at ``(u, v)``), 0.5 when centred at ``(u+0.5, v+0.5)`` |
+| ``clouds/points``, ``clouds/offsets`` | ``(sum N_t, 3)`` float32, ``(T + 1,)`` int64 | optional world-frame clouds already made (e.g. converted from a DP3 zarr): frame ``t`` owns rows ``offsets[t]:offsets[t+1]``; an episode with clouds may have no cameras |
 
 **Plain frame folder** (what a robot logger writes; ``fourierpc data convert`` turns it into the recording
 format, or `RealRobotDataModule` reads it directly): a root folder with one subfolder per episode, each with
@@ -33,6 +34,10 @@ format, or `RealRobotDataModule` reads it directly): a root folder with one subf
 * ``states.npy`` ``(T, P)``, ``actions.npy`` ``(T, A)``, ``timestamps.npy`` ``(T,)``
 
 Nothing in a source folder is ever modified: the converter and the datamodule only read it.
+
+**Other sources** (ROS bags, DP3 zarr replay buffers, LeRobot datasets) are read through
+[`fourierpc.data.imports`][fourierpc.data.imports] with a small mapping YAML; ``open_recording`` and
+``RealRobotDataModule`` accept them directly (``mapping=``).
 """
 
 from __future__ import annotations
@@ -176,6 +181,18 @@ class EpisodeSource(ABC):
         """Camera-to-world ``(4, 4)`` of camera ``cam`` at frame ``t``."""
         e = np.asarray(self.extrinsics(cam), dtype=np.float64)
         return e if e.ndim == 2 else e[t]
+
+    def has_points(self) -> bool:
+        """Whether the episode holds world-frame clouds already made (fused with any depth cameras)."""
+        return False
+
+    def points(self, t: int) -> np.ndarray:
+        """World-frame cloud ``(N, 3)`` float32 of frame ``t`` (only where ``has_points()``)."""
+        raise RecordingError(f"{self.name}: holds no point clouds")
+
+    def signature(self) -> list[Any]:
+        """Cheap fingerprint of the episode's files (name, sizes, modification times) for the cache stamp."""
+        return _source_signature(self)
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release open files."""
@@ -386,9 +403,23 @@ class H5Episode(EpisodeSource):
     def cameras(self) -> list[str]:
         """The ``cameras`` attribute."""
         cams = json.loads(self._attr("cameras"))
-        if not isinstance(cams, list) or not cams or not all(isinstance(c, str) for c in cams):
+        if not isinstance(cams, list) or not all(isinstance(c, str) for c in cams) or not (cams or self.has_points()):
             raise RecordingError(f"{self.path}: attribute 'cameras' must be a non-empty JSON list of names")
         return cams
+
+    def has_points(self) -> bool:
+        """Whether ``clouds/points`` exists."""
+        return "clouds/points" in self._f
+
+    def points(self, t: int) -> np.ndarray:
+        """Rows ``offsets[t]:offsets[t+1]`` of ``clouds/points``."""
+        offsets = self._ds("clouds/offsets")
+        if t + 1 >= offsets.shape[0]:
+            raise RecordingError(
+                f"{self.path}: key 'clouds/offsets' has {offsets.shape[0] - 1} frames, frame {t} missing"
+            )
+        a, b = (int(x) for x in offsets[t : t + 2])
+        return np.asarray(self._ds("clouds/points")[a:b], dtype=np.float32)
 
     def _ds(self, key: str) -> h5py.Dataset:
         if key not in self._f:
@@ -449,12 +480,18 @@ class H5Episode(EpisodeSource):
         return f"{self.path}:{inner}"
 
 
-def open_recording(path: str | os.PathLike[str]) -> list[EpisodeSource]:
+def open_recording(
+    path: str | os.PathLike[str], mapping: Any = None, source_format: str | None = None
+) -> list[EpisodeSource]:
     """Open every episode under ``path`` (lazily: files are read on access).
 
     Args:
         path: A recording folder (``*.h5``), one ``.h5`` file, a frame-folder root (subfolders with
-            ``meta.json``) or one episode folder.
+            ``meta.json``), one episode folder, or a source of
+            [`fourierpc.data.imports`][fourierpc.data.imports] (a ROS bag or folder of bags, a DP3 zarr
+            store, a LeRobot v3 folder).
+        mapping: The mapping YAML (or dict) of an imported source.
+        source_format: ``"rosbag"``, ``"dp3"`` or ``"lerobot"`` (default: detected from ``path``).
 
     Returns:
         The episodes, sorted by name.
@@ -462,7 +499,12 @@ def open_recording(path: str | os.PathLike[str]) -> list[EpisodeSource]:
     Raises:
         RecordingError: If ``path`` holds no episodes.
     """
+    from fourierpc.data.imports import detect_format, read_source
+
     root = Path(path)
+    fmt = source_format or detect_format(root)
+    if fmt is not None:
+        return read_source(root, fmt, mapping)[0]
     if root.is_file() and root.suffix == ".h5":
         return [H5Episode(root)]
     if not root.is_dir():
@@ -512,7 +554,11 @@ def preprocess_frame(
         EmptyCloudError: If a preprocessing stage leaves no points (the message names file and frame).
     """
     pts, depths = [], []
-    for cam in cameras or source.cameras():
+    if source.has_points():
+        given = torch.from_numpy(np.ascontiguousarray(source.points(t)[:, :3], dtype=np.float32))
+        pts.append(given)
+        depths.append(torch.full((given.shape[0],), 1e-6))  # already-made clouds: never cut by max_depth
+    for cam in cameras if cameras is not None else source.cameras():
         d = source.depth(cam, t)
         if d.ndim != 2 or not np.issubdtype(d.dtype, np.number):
             raise RecordingError(
@@ -578,6 +624,18 @@ def write_h5_episode(path: str | os.PathLike[str], source: EpisodeSource) -> Non
             f.create_dataset("timestamps", data=np.asarray(source.array("timestamps"), dtype=np.float64))
             f.create_dataset("actions", data=np.asarray(source.array("actions"), dtype=np.float32))
             f.create_dataset("states", data=np.asarray(source.array("states"), dtype=np.float32))
+            if source.has_points():
+                clouds = [np.asarray(source.points(t)[:, :3], dtype=np.float32) for t in range(t_len)]
+                offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])]).astype(np.int64)
+                f.create_dataset("clouds/offsets", data=offsets)
+                f.create_dataset(
+                    "clouds/points",
+                    data=np.concatenate(clouds) if clouds else np.zeros((0, 3), np.float32),
+                    chunks=True,
+                    compression="gzip",
+                    compression_opts=4,
+                    shuffle=True,
+                )
             for cam in source.cameras():
                 g = f.create_group(f"cameras/{cam}")
                 g.attrs["pixel_center"] = source.pixel_center(cam)
@@ -717,6 +775,23 @@ def check_episode(source: EpisodeSource) -> list[Problem]:
     except RecordingError as err:
         add("cameras", str(err))
         return problems
+    if source.has_points():
+        for t in range(t_len):
+            try:
+                pts = source.points(t)
+            except RecordingError as err:
+                add("points", str(err), frame=t)
+                break
+            if pts.ndim != 2 or pts.shape[1] < 3 or not np.issubdtype(pts.dtype, np.number):
+                add("points", f"must be (N, 3) numbers, got shape {pts.shape} dtype {pts.dtype}", frame=t)
+            elif not np.isfinite(pts[:, :3]).all():
+                add("points", f"{int((~np.isfinite(pts[:, :3])).any(1).sum())} points hold NaN or inf", frame=t)
+            elif pts.shape[0] == 0:
+                add("points", "empty cloud", frame=t, severity="warning")
+            if len(problems) > 200:
+                break
+    elif not cams:
+        add("cameras", "no cameras and no point clouds: nothing to make a cloud from")
     for cam in cams:
         try:
             k = source.intrinsics(cam)
@@ -833,7 +908,10 @@ def default_preprocessor(**overrides: Any) -> PointCloudPreprocessor:
 
 
 def check_recording(
-    path: str | os.PathLike[str], preprocessor: PointCloudPreprocessor | None | bool = True
+    path: str | os.PathLike[str],
+    preprocessor: PointCloudPreprocessor | None | bool = True,
+    mapping: Any = None,
+    source_format: str | None = None,
 ) -> list[Problem]:
     """Validate a recording (either layout) and report every problem with file and frame.
 
@@ -845,12 +923,22 @@ def check_recording(
         path: Anything [`open_recording`][fourierpc.data.real.open_recording] accepts.
         preprocessor: The preprocessing to check the frames with; ``True``: ``default_preprocessor()``;
             ``False`` / ``None``: skip that check.
+        mapping: The mapping YAML of an imported source (ROS bag, DP3 zarr, LeRobot).
+        source_format: Its format (default: detected).
 
     Returns:
-        All problems found (empty for a clean recording).
+        All problems found (empty for a clean recording); for an imported source also a warning per frame
+        or item the import drops (naming the file, topic/key and time).
     """
+    from fourierpc.data.imports import LazyEpisode, detect_format, read_source
+
+    report = None
     try:
-        episodes = open_recording(path)
+        fmt = source_format or detect_format(path)
+        if fmt is not None:
+            episodes, report = read_source(path, fmt, mapping)
+        else:
+            episodes = open_recording(path)
     except RecordingError as err:
         return [Problem(str(path), "recording", str(err))]
     if preprocessor is True:
@@ -858,6 +946,12 @@ def check_recording(
     problems: list[Problem] = []
     ref: dict[str, Any] | None = None
     for ep in episodes:
+        if isinstance(ep, LazyEpisode):
+            try:
+                ep.loaded  # noqa: B018 - read the bag once; a source error is one problem, not one per key
+            except RecordingError as err:
+                problems.append(Problem(ep.name, "source", str(err)))
+                continue
         with ep:
             found = check_episode(ep)
             problems += found
@@ -877,6 +971,8 @@ def check_recording(
                 for key, value in sig.items():
                     if value != ref[key]:
                         problems.append(Problem(ep.name, key, f"{value} differs from the first episode's {ref[key]}"))
+    if report is not None:
+        problems += report.problems
     return problems
 
 
@@ -898,8 +994,12 @@ class RealRobotDataModule(BaseDataModule):
     """Train on real-robot recordings (either layout), preprocessed with the paper's settings.
 
     Args:
-        recording_dir: The recording (folder of ``.h5`` episodes or a frame-folder root).
-        cache_dir: Episode cache folder (default: ``<recording_dir>.cache`` beside the recording; the
+        recording_dir: The recording (folder of ``.h5`` episodes or a frame-folder root), or an imported
+            source: a ROS bag or folder of bags, a DP3 zarr store, a LeRobot v3 folder (with ``mapping``).
+        paths: Several recordings or sources, trained on together (instead of ``recording_dir``).
+        mapping: The mapping YAML of imported sources (see [`fourierpc.data.imports`][fourierpc.data.imports]).
+        source_format: ``"rosbag"``, ``"dp3"`` or ``"lerobot"`` (default: detected per path).
+        cache_dir: Episode cache folder (default: ``<recording_dir>.cache`` beside the (first) recording; the
             recording itself is never written to).
         cameras: Cameras to use (default: all, in the recording's order).
         max_depth: Drop points farther than this camera depth (m).
@@ -929,7 +1029,10 @@ class RealRobotDataModule(BaseDataModule):
 
     def __init__(
         self,
-        recording_dir: str,
+        recording_dir: str | None = None,
+        paths: list[str] | None = None,
+        mapping: str | None = None,
+        source_format: str | None = None,
         cache_dir: str | None = None,
         cameras: list[str] | None = None,
         max_depth: float | None = 2.0,
@@ -955,7 +1058,15 @@ class RealRobotDataModule(BaseDataModule):
         pin_memory: bool = False,
         persistent_workers: bool = True,
     ) -> None:
-        recording = Path(recording_dir)
+        if (recording_dir is None) == (not paths):
+            raise ValueError(
+                "RealRobotDataModule: give exactly one of recording_dir (one recording) and paths (a list), "
+                f"got recording_dir={recording_dir!r}, paths={paths!r}"
+            )
+        self.paths = [str(recording_dir)] if recording_dir is not None else [str(x) for x in paths or []]
+        self.mapping = mapping
+        self.source_format = source_format
+        recording = Path(self.paths[0])
         super().__init__(
             cache_dir or str(recording.parent / (recording.name + ".cache")),
             horizon=horizon,
@@ -969,7 +1080,7 @@ class RealRobotDataModule(BaseDataModule):
             pin_memory=pin_memory,
             persistent_workers=persistent_workers,
         )
-        self.recording_dir = str(recording)
+        self.recording_dir = str(recording)  # the first source (cache location, messages)
         self.preprocessor = PointCloudPreprocessor(
             max_depth=max_depth,
             crop_min=crop_min,
@@ -986,7 +1097,7 @@ class RealRobotDataModule(BaseDataModule):
         self.image_size = image_size
         self.preprocess_seed = preprocess_seed
         self.depth_stats: dict[str, int] = {}
-        with open_recording(self.recording_dir)[0] as first:
+        with self._open()[0] as first:
             self.action_dim = first.shape("actions")[1] if len(first.shape("actions")) == 2 else 0
             states = first.shape("states")
             self.proprio_dim = states[1] if len(states) == 2 and self.use_states else 0
@@ -998,14 +1109,16 @@ class RealRobotDataModule(BaseDataModule):
 
     def cache_params(self) -> dict[str, Any]:
         """Stamp: source fingerprint, preprocessing parameters and image options."""
-        eps = open_recording(self.recording_dir)
-        sigs = [_source_signature(e) for e in eps]
+        eps = self._open()
+        sigs = [e.signature() for e in eps]
         for e in eps:
             e.close()
-        return {
+        params: dict[str, Any] = {
             "source": "real",
             "format": REAL_FORMAT,
-            "recording": str(Path(self.recording_dir).resolve()),
+            "recording": [str(Path(p).resolve()) for p in self.paths]
+            if len(self.paths) > 1
+            else str(Path(self.recording_dir).resolve()),
             "files": sigs,
             "preprocess": self.preprocessor.params(),
             "cameras": self.camera_names,
@@ -1016,9 +1129,19 @@ class RealRobotDataModule(BaseDataModule):
             "image_size": self.image_size,
             "preprocess_seed": self.preprocess_seed,
         }
+        if self.mapping is not None or self.source_format is not None:  # imported sources only: old stamps hold
+            mapping = self.mapping
+            if mapping is not None and Path(mapping).is_file():
+                mapping = Path(mapping).read_text()
+            params.update(mapping=mapping, source_format=self.source_format)
+        return params
+
+    def _open(self) -> list[EpisodeSource]:
+        """Every episode of every source (lazily opened)."""
+        return [ep for p in self.paths for ep in open_recording(p, self.mapping, self.source_format)]
 
     def _episodes(self) -> Iterator[tuple[int, EpisodeSource]]:
-        for i, ep in enumerate(open_recording(self.recording_dir)):
+        for i, ep in enumerate(self._open()):
             with ep:
                 yield i, ep
 
@@ -1032,7 +1155,7 @@ class RealRobotDataModule(BaseDataModule):
         from tqdm.auto import tqdm
 
         totals = {"nonfinite_depth": 0, "nonpositive_depth": 0, "skipped_frames": 0}
-        episodes = open_recording(self.recording_dir)
+        episodes = self._open()
         num = sum(e.num_frames for e in episodes)
         for e in episodes:
             e.close()

@@ -1,0 +1,678 @@
+"""Bring your own recordings: ROS 1 / ROS 2 bags, DP3 zarr stores and LeRobot v3 folders made here.
+
+Every source is written by its own library (``rosbags``, ``zarr``, ``pyarrow`` + ``av``), converted, and the
+clouds compared with an independent pinhole unprojection of the depth written (or, for DP3, with the zarr
+clouds themselves); states and actions are checked against the timestamps they were written at. The
+readers (the ``import`` extra) are part of the test install, so these tests run, never skip, in CI.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from test_data_real import H, W, intrinsics, look_down, no_downsampling, tree_hash
+
+from fourierpc.data.imports import MappingError, convert, detect_format, read_source, scan
+from fourierpc.data.real import (
+    H5Episode,
+    RealRobotDataModule,
+    RecordingError,
+    check_recording,
+    open_recording,
+    preprocess_frame,
+)
+
+FRAMES = 12  # depth at 10 Hz: t = 1.0, 1.1, ..., 2.1 s
+T0 = 1.0
+
+
+def depth_image(t: int) -> np.ndarray:
+    """A smooth, frame-dependent depth image in millimetres (uint16), a few pixels without depth."""
+    rows, cols = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    d = (500 + 7 * rows + 3 * cols + 11 * t).astype(np.uint16)
+    d[0, :2] = 0
+    return d
+
+
+def unproject(d_mm: np.ndarray, k: np.ndarray, cam2world: np.ndarray) -> np.ndarray:
+    """Independent reference: the pinhole formula per pixel (OpenCV centres), valid pixels, world frame."""
+    d = d_mm.astype(np.float64) / 1000.0
+    rows, cols = np.meshgrid(np.arange(d.shape[0]), np.arange(d.shape[1]), indexing="ij")
+    pts = np.stack([(cols - k[0, 2]) / k[0, 0] * d, (rows - k[1, 2]) / k[1, 1] * d, d], -1).reshape(-1, 3)
+    world = pts @ cam2world[:3, :3].T + cam2world[:3, 3]
+    return world[d.reshape(-1) > 0]
+
+
+def sorted_rows(a: np.ndarray) -> np.ndarray:
+    a = np.round(np.asarray(a, dtype=np.float64), 5)
+    return a[np.lexsort(a.T[::-1])]
+
+
+# --------------------------------------------------------------------------------------------------------
+# ROS bags
+# --------------------------------------------------------------------------------------------------------
+BASE = look_down(0.3, -0.1, 0.0, 0.4)  # world <- base_link (static)
+
+
+def hand(t_s: float) -> np.ndarray:
+    """base_link <- camera optical frame (moving: an in-hand camera), linear in time."""
+    return look_down(0.05 * (t_s - T0), 0.02, 0.7)
+
+
+def _quat(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix to quaternion (x, y, z, w), robust branch selection."""
+    m = r
+    tr = np.trace(m)
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        return np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+    i = int(np.argmax(np.diag(m)))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k]) * 2
+    q = np.zeros(4)
+    q[i] = 0.25 * s
+    q[j] = (m[j, i] + m[i, j]) / s
+    q[k] = (m[k, i] + m[i, k]) / s
+    q[3] = (m[k, j] - m[j, k]) / s
+    return q
+
+
+def write_bag(
+    path: Path,
+    ros1: bool,
+    encoding: str = "16UC1",
+    gap: tuple[float, float] | None = (1.52, 1.78),
+    with_actions: bool = True,
+    camera_frame: str = "cam_optical",
+    mcap: bool = False,
+) -> dict:
+    """A bag with depth + camera info + rgb at 10 Hz, /tf_static and a moving /tf, joint states at 50 Hz
+    (none inside ``gap``), and commanded actions at 10 Hz, 20 ms after each image. Returns what was written."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if "tf2_msgs/msg/TFMessage" not in ts.types:  # the ROS 1 store leaves tf2_msgs out
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+
+    def header(t_s: float, frame: str):
+        stamp = Time(sec=int(t_s), nanosec=int(round((t_s - int(t_s)) * 1e9)))
+        return Header(seq=0, stamp=stamp, frame_id=frame) if ros1 else Header(stamp=stamp, frame_id=frame)
+
+    def tfs(t_s: float, parent: str, child: str, m: np.ndarray):
+        q = _quat(m[:3, :3])
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=header(t_s, parent),
+            child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=m[0, 3], y=m[1, 3], z=m[2, 3]),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+            ),
+        )
+
+    Image, Info = T["sensor_msgs/msg/Image"], T["sensor_msgs/msg/CameraInfo"]
+    k = intrinsics()
+    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
+    written = {"depth_t": [], "states": [], "actions": []}
+    msgs = []  # (t_ns, topic, msg)
+    for i in range(FRAMES):
+        t_s = T0 + 0.1 * i
+        d = depth_image(i)
+        if encoding == "32FC1":
+            data = (d.astype(np.float32) / 1000).view(np.uint8).ravel()
+            step = W * 4
+        else:
+            data, step = d.view(np.uint8).ravel(), W * 2
+        msgs.append(
+            (
+                t_s,
+                "/cam/depth",
+                Image(
+                    header=header(t_s, camera_frame),
+                    height=H,
+                    width=W,
+                    encoding=encoding,
+                    is_bigendian=0,
+                    step=step,
+                    data=data,
+                ),
+            )
+        )
+        rgb = np.full((H, W, 3), (10 * i, 100, 200), dtype=np.uint8)
+        msgs.append(
+            (
+                t_s,
+                "/cam/rgb",
+                Image(
+                    header=header(t_s, camera_frame),
+                    height=H,
+                    width=W,
+                    encoding="rgb8",
+                    is_bigendian=0,
+                    step=W * 3,
+                    data=rgb.ravel(),
+                ),
+            )
+        )
+        info_kw = {
+            "K" if ros1 else "k": k.ravel(),
+            "D" if ros1 else "d": np.zeros(5),
+            "R" if ros1 else "r": np.eye(3).ravel(),
+            "P" if ros1 else "p": np.zeros(12),
+        }
+        msgs.append(
+            (
+                t_s,
+                "/cam/info",
+                Info(
+                    header=header(t_s, camera_frame),
+                    height=H,
+                    width=W,
+                    distortion_model="plumb_bob",
+                    binning_x=0,
+                    binning_y=0,
+                    roi=T["sensor_msgs/msg/RegionOfInterest"](
+                        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+                    ),
+                    **info_kw,
+                ),
+            )
+        )
+        if with_actions:
+            a = np.array([i, -i, 0.5 * i], dtype=np.float64)
+            msgs.append(
+                (
+                    t_s + 0.02,
+                    "/action",
+                    T["std_msgs/msg/Float64MultiArray"](
+                        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=a
+                    ),
+                )
+            )
+            written["actions"].append((t_s + 0.02, a))
+        written["depth_t"].append(t_s)
+    for j in range(int(0.9 / 0.02), int(2.3 / 0.02)):
+        t_s = round(j * 0.02, 6)
+        msgs.append(
+            (t_s, "/tf", T["tf2_msgs/msg/TFMessage"](transforms=[tfs(t_s, "base_link", "cam_optical", hand(t_s))]))
+        )
+        if gap and gap[0] <= t_s <= gap[1]:
+            continue
+        q = np.array([t_s, 2 * t_s, -t_s, 0.1])
+        msgs.append(
+            (
+                t_s,
+                "/joint_states",
+                T["sensor_msgs/msg/JointState"](
+                    header=header(t_s, ""),
+                    name=["a", "b", "c", "d"],
+                    position=q,
+                    velocity=np.zeros(4),
+                    effort=np.zeros(4),
+                ),
+            )
+        )
+        written["states"].append((t_s, q))
+    msgs.append((0.5, "/tf_static", T["tf2_msgs/msg/TFMessage"](transforms=[tfs(0.5, "world", "base_link", BASE)])))
+    msgs.sort(key=lambda x: x[0])
+    types = {
+        "/cam/depth": Image,
+        "/cam/rgb": Image,
+        "/cam/info": Info,
+        "/action": T["std_msgs/msg/Float64MultiArray"],
+        "/tf": T["tf2_msgs/msg/TFMessage"],
+        "/tf_static": T["tf2_msgs/msg/TFMessage"],
+        "/joint_states": T["sensor_msgs/msg/JointState"],
+    }
+    with writer:
+        conns = {topic: writer.add_connection(topic, typ.__msgtype__, typestore=ts) for topic, typ in types.items()}
+        for t_s, topic, msg in msgs:
+            writer.write(conns[topic], int(round(t_s * 1e9)), ser(msg, types[topic].__msgtype__))
+    return written
+
+
+BAG_MAPPING = {
+    "world_frame": "world",
+    "cameras": {"wrist": {"depth": "/cam/depth", "info": "/cam/info", "rgb": "/cam/rgb"}},
+    "states": {"topic": "/joint_states", "field": "position"},
+    "actions": "/action",
+    "tolerance": 0.05,
+    "goal": "insert the peg",
+    "task": "peg",
+}
+
+
+def write_mapping(path: Path, mapping: dict) -> Path:
+    path.write_text(yaml.safe_dump(mapping))
+    return path
+
+
+@pytest.mark.parametrize(("ros1", "mcap"), [(False, False), (False, True), (True, False)], ids=["ros2", "mcap", "ros1"])
+@pytest.mark.parametrize("encoding", ["16UC1", "32FC1"])
+def test_bag_converts_clouds_states_and_actions_on_their_timestamps(
+    tmp_path: Path, ros1: bool, mcap: bool, encoding: str
+) -> None:
+    bag = tmp_path / ("demo.bag" if ros1 else "demo")
+    written = write_bag(bag, ros1, encoding, mcap=mcap)
+    if mcap:
+        assert list(bag.glob("*.mcap")) and detect_format(next(bag.glob("*.mcap"))) == "rosbag"
+    mapping = write_mapping(tmp_path / "rig.yaml", BAG_MAPPING)
+    assert detect_format(bag) == "rosbag"
+    before = tree_hash(bag) if bag.is_dir() else {"bag": bag.read_bytes()}
+    files, report = convert(bag, tmp_path / "out", mapping=mapping)
+    assert (tree_hash(bag) if bag.is_dir() else {"bag": bag.read_bytes()}) == before  # the source is only read
+    # joint states are missing from 1.52 to 1.78 s: the frames at 1.6 and 1.7 s have none within 50 ms
+    assert report.dropped == {"frames without states within the tolerance": 2}
+    assert any("t=1.600 s" in str(p) and "/joint_states" in str(p) for p in report.problems)
+    assert len(files) == 1 and report.frames == FRAMES - 2
+    with H5Episode(files[0]) as ep:
+        stamps = ep.array("timestamps")
+        kept = [i for i in range(FRAMES) if round(T0 + 0.1 * i, 3) not in (1.6, 1.7)]
+        np.testing.assert_allclose(stamps, [T0 + 0.1 * i for i in kept], atol=1e-6)
+        # actions: the command nearest each image (20 ms later); states: the joint state at the same time
+        acts = dict((round(t, 3), a) for t, a in written["actions"])
+        np.testing.assert_allclose(ep.array("actions"), [acts[round(T0 + 0.1 * i + 0.02, 3)] for i in kept], atol=1e-6)
+        sts = dict((round(t, 3), q) for t, q in written["states"])
+        np.testing.assert_allclose(ep.array("states"), [sts[round(T0 + 0.1 * i, 3)] for i in kept], atol=1e-5)
+        assert ep.meta()["goal"] == "insert the peg" and ep.cameras() == ["wrist"]
+        assert ep.rgb("wrist", 3)[0, 0].tolist() == [10 * kept[3], 100, 200]
+        for t, i in enumerate(kept):
+            cloud, _ = preprocess_frame(ep, t, no_downsampling())
+            ref = unproject(depth_image(i), intrinsics(), BASE @ hand(T0 + 0.1 * i))
+            assert cloud.shape == ref.shape
+            np.testing.assert_allclose(sorted_rows(cloud), sorted_rows(ref), atol=2e-5)
+
+
+def test_bag_interpolation_and_control_rate(tmp_path: Path) -> None:
+    bag = tmp_path / "demo"
+    write_bag(bag, ros1=False, gap=None)
+    m = dict(BAG_MAPPING, rate=20.0, align="interpolate")
+    episodes, report = read_source(bag, mapping=m)
+    ep = episodes[0]
+    stamps = ep.array("timestamps")
+    assert len(stamps) == ep.num_frames and np.allclose(np.diff(stamps), 0.05)
+    # joint states are linear in time: interpolated exactly at every control time
+    np.testing.assert_allclose(ep.array("states")[:, :3], np.stack([stamps, 2 * stamps, -stamps], 1), atol=1e-6)
+    assert report.frames == len(stamps)
+
+
+def test_bag_folder_trains_through_the_shipped_real_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from test_configs_run import TINY_MODEL, TINY_TRAINER
+
+    from fourierpc.cli import main
+
+    bags = tmp_path / "bags"
+    bags.mkdir()
+    write_bag(bags / "a.bag", ros1=True)
+    write_bag(bags / "b.bag", ros1=True, gap=None)
+    mapping = write_mapping(tmp_path / "rig.yaml", BAG_MAPPING)
+    assert len(open_recording(bags, mapping)) == 2
+    monkeypatch.chdir(tmp_path)
+    args = [
+        "fit",
+        "--config",
+        "real.yaml",
+        *TINY_MODEL,
+        *TINY_TRAINER,
+        f"--data.init_args.paths=[{bags}]",
+        f"--data.init_args.mapping={mapping}",
+        f"--data.init_args.cache_dir={tmp_path / 'cache'}",
+        "--data.init_args.image_size=32",
+        "--data.init_args.batch_size=2",
+        "--data.init_args.num_workers=0",
+        "--data.init_args.crop_min=null",
+        "--data.init_args.crop_max=null",
+        "--data.init_args.horizon=4",
+    ]
+    assert main(args) is None
+    dm = RealRobotDataModule(
+        paths=[str(bags)],
+        mapping=str(mapping),
+        cache_dir=str(tmp_path / "cache2"),
+        num_workers=0,
+        max_depth=None,
+        num_random=None,
+        voxel_size=None,
+        image_size=None,
+    )
+    dm.prepare_data()
+    dm.setup()
+    assert dm.cache.num_episodes == 2 and dm.cache.num_frames == (FRAMES - 2) + FRAMES
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "mapping", "pattern"),
+    [
+        ({}, {"actions": "/nope"}, r"topic '/nope' \(mapping .*actions\) is not in the bag"),
+        ({"camera_frame": "floating_cam"}, {}, r"no transform from camera frame 'floating_cam' to world frame 'world'"),
+        ({"encoding": "8UC3"}, {}, r"/cam/depth at t=1.000 s: depth encoding '8UC3' cannot be read"),
+        ({"with_actions": False}, {}, r"topic '/action' \(actions\) holds no message"),
+    ],
+    ids=["missing-topic", "no-transform", "depth-encoding", "no-actions"],
+)
+def test_bad_bags_get_one_clear_message(tmp_path: Path, kwargs: dict, mapping: dict, pattern: str) -> None:
+    bag = tmp_path / "bad"
+    write_bag(bag, ros1=False, **kwargs)
+    before = tree_hash(bag)
+    m = write_mapping(tmp_path / "rig.yaml", {**BAG_MAPPING, **mapping})
+    with pytest.raises(RecordingError, match=pattern):
+        convert(bag, tmp_path / "out", mapping=m)
+    assert not (tmp_path / "out").exists() and tree_hash(bag) == before
+    problems = check_recording(bag, False, mapping=m)
+    assert [p.severity for p in problems] == ["error"] and pytest.importorskip("re").search(
+        pattern, problems[0].message
+    )
+
+
+def test_mapping_errors_name_file_and_key(tmp_path: Path) -> None:
+    bag = tmp_path / "demo"
+    write_bag(bag, ros1=False)
+    bad = write_mapping(tmp_path / "rig.yaml", {**BAG_MAPPING, "camras": {}})
+    with pytest.raises(MappingError, match=r"rig.yaml: camras: unknown key"):
+        read_source(bag, mapping=bad)
+    m = {**BAG_MAPPING, "cameras": {"wrist": {"depth": "/cam/depth"}}}
+    with pytest.raises(MappingError, match=r"cameras.wrist.info: required key missing"):
+        read_source(bag, mapping=write_mapping(tmp_path / "rig2.yaml", m))
+    with pytest.raises(MappingError, match="needs a mapping YAML"):
+        read_source(bag)
+
+
+def test_data_check_reports_dropped_frames(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from fourierpc.data.cli import data_main
+
+    bag = tmp_path / "demo"
+    write_bag(bag, ros1=False)
+    m = write_mapping(tmp_path / "rig.yaml", BAG_MAPPING)
+    assert data_main(["check", str(bag), "--mapping", str(m)]) == 0
+    out = capsys.readouterr().out
+    assert "warning:" in out and "/joint_states" in out and "t=1.700 s" in out and "0 errors, 2 warnings" in out
+    assert data_main(["convert", str(bag), "--out", str(tmp_path / "rec"), "--mapping", str(m)]) == 0
+    out = capsys.readouterr().out
+    assert "2 frames without states within the tolerance" in out and "wrote 1 episodes" in out
+
+
+# --------------------------------------------------------------------------------------------------------
+# DP3 zarr
+# --------------------------------------------------------------------------------------------------------
+def write_dp3(path: Path, zarr_format: int, lengths=(5, 7), points: int = 64, channels: int = 6) -> dict:
+    import zarr
+
+    rng = np.random.default_rng(zarr_format)
+    n = sum(lengths)
+    clouds = rng.uniform(-0.4, 0.4, size=(n, points, channels)).astype(np.float32)
+    state = rng.normal(size=(n, 9)).astype(np.float32)
+    action = rng.normal(size=(n, 4)).astype(np.float32)
+    root = zarr.open_group(str(path), mode="w", zarr_format=zarr_format)
+    data, meta = root.create_group("data"), root.create_group("meta")
+    for name, arr in (("point_cloud", clouds), ("state", state), ("action", action)):
+        data.create_array(name, shape=arr.shape, dtype=arr.dtype, chunks=(4, *arr.shape[1:]))[:] = arr
+    ends = np.cumsum(lengths).astype(np.int64)
+    meta.create_array("episode_ends", shape=ends.shape, dtype=ends.dtype)[:] = ends
+    return {"clouds": clouds, "state": state, "action": action, "ends": ends}
+
+
+@pytest.mark.parametrize("zarr_format", [2, 3])
+def test_dp3_store_converts_exactly(tmp_path: Path, zarr_format: int) -> None:
+    store = tmp_path / "metaworld_assembly.zarr"
+    w = write_dp3(store, zarr_format)
+    assert detect_format(store) == "dp3"
+    before = tree_hash(store)
+    files, report = convert(store, tmp_path / "rec")
+    assert tree_hash(store) == before and len(files) == 2 and report.frames == 12
+    assert report.dropped == {"colour channels not kept": 1}
+    starts = [0, 5]
+    for f, a, n in zip(files, starts, (5, 7)):
+        with H5Episode(f) as ep:
+            assert ep.cameras() == [] and ep.meta()["goal"] == "metaworld_assembly"
+            np.testing.assert_array_equal(ep.array("actions"), w["action"][a : a + n])
+            np.testing.assert_array_equal(ep.array("states"), w["state"][a : a + n])
+            for t in range(n):
+                np.testing.assert_array_equal(ep.points(t), w["clouds"][a + t, :, :3])
+                cloud, _ = preprocess_frame(ep, t, no_downsampling(max_depth=None))
+                np.testing.assert_array_equal(cloud, w["clouds"][a + t, :, :3])
+    assert check_recording(tmp_path / "rec", no_downsampling(max_depth=None)) == []
+
+
+def test_dp3_store_trains_directly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from test_configs_run import ENCODER, TINY_MODEL, TINY_TRAINER
+
+    from fourierpc.cli import main, resolve_config
+
+    store = tmp_path / "pour.zarr"
+    w = write_dp3(store, 2, lengths=(6, 6), channels=3)
+    dm = RealRobotDataModule(
+        str(store),
+        cache_dir=str(tmp_path / "c"),
+        num_workers=0,
+        use_rgb=False,
+        max_depth=None,
+        num_random=None,
+        voxel_size=None,
+        horizon=4,
+    )
+    dm.prepare_data()
+    dm.setup()
+    assert dm.cache.num_episodes == 2 and dm.proprio_dim == 9 and dm.action_dim == 4
+    np.testing.assert_allclose(dm.cache.frame(1, 2)["points"], w["clouds"][8], atol=1e-4)  # 0.1 mm cache steps
+    monkeypatch.chdir(tmp_path)
+    enc = [f"--model.init_args.encoder.init_args.{a}" for a in ENCODER["PointPatch"]]
+    args = [
+        "fit",
+        "--config",
+        "real.yaml",
+        *TINY_MODEL,
+        *TINY_TRAINER,
+        f"--model.init_args.encoder={resolve_config('encoders/point_patch.yaml')}",
+        *enc,
+        f"--data.init_args.recording_dir={store}",
+        f"--data.init_args.cache_dir={tmp_path / 'cache'}",
+        "--data.init_args.use_rgb=false",
+        "--data.init_args.batch_size=2",
+        "--data.init_args.num_workers=0",
+        "--data.init_args.crop_min=null",
+        "--data.init_args.crop_max=null",
+        "--data.init_args.horizon=4",
+    ]
+    assert main(args) is None
+
+
+def test_bad_dp3_stores(tmp_path: Path) -> None:
+    import zarr
+
+    store = tmp_path / "s.zarr"
+    write_dp3(store, 2)
+    with pytest.raises(RecordingError, match=r"key 'data/actions' not in the zarr store"):
+        read_source(store, mapping={"actions": "data/actions"})
+    g = zarr.open_group(str(store), mode="a")
+    g["meta/episode_ends"][:] = np.array([5, 11])  # one frame short of the 12 stored
+    with pytest.raises(RecordingError, match=r"episode_ends' must rise from 0 to the 12 frames"):
+        read_source(store)
+    g["meta/episode_ends"][:] = np.array([12, 12])  # the second episode is empty
+    episodes, report = read_source(store)
+    assert len(episodes) == 1 and report.dropped["episodes without actions"] == 1
+
+
+# --------------------------------------------------------------------------------------------------------
+# LeRobot v3
+# --------------------------------------------------------------------------------------------------------
+def _png(img: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def write_lerobot(root: Path, lengths=(4, 6), fps: int = 10, version: str = "v3.0") -> dict:
+    import av
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rng = np.random.default_rng(1)
+    n = sum(lengths)
+    state = rng.normal(size=(n, 6)).astype(np.float32)
+    action = rng.normal(size=(n, 3)).astype(np.float32)
+    ep_idx = np.repeat(np.arange(len(lengths)), lengths)
+    frame_idx = np.concatenate([np.arange(k) for k in lengths])
+    depth = [depth_image(i) for i in range(n)]
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
+    vid = root / "videos" / "observation.images.front" / "chunk-000"
+    vid.mkdir(parents=True)
+    table = pa.table(
+        {
+            "observation.state": [list(map(float, s)) for s in state],
+            "action": [list(map(float, a)) for a in action],
+            "observation.images.depth": [{"bytes": _png(d), "path": None} for d in depth],
+            "timestamp": (frame_idx / fps).astype(np.float32),
+            "frame_index": frame_idx,
+            "episode_index": ep_idx,
+            "index": np.arange(n),
+            "task_index": ep_idx % 2,
+        }
+    )
+    pq.write_table(table, root / "data" / "chunk-000" / "file-000.parquet")
+    pq.write_table(
+        pa.table({"task": ["open the drawer", "close the drawer"], "task_index": [0, 1]}),
+        root / "meta" / "tasks.parquet",
+    )
+    # one video file holding both episodes back to back (mpeg4, like LeRobot's concatenated files)
+    colours = [(20 * i % 256, 128, 64) for i in range(n)]
+    with av.open(str(vid / "file-000.mp4"), mode="w") as out:
+        stream = out.add_stream("mpeg4", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = 32, 32, "yuv420p"
+        for i in range(n):
+            frame = av.VideoFrame.from_ndarray(np.full((32, 32, 3), colours[i], dtype=np.uint8), format="rgb24")
+            for packet in stream.encode(frame):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    pq.write_table(
+        pa.table(
+            {
+                "episode_index": np.arange(len(lengths)),
+                "length": list(lengths),
+                "data/chunk_index": [0] * len(lengths),
+                "data/file_index": [0] * len(lengths),
+                "videos/observation.images.front/chunk_index": [0] * len(lengths),
+                "videos/observation.images.front/file_index": [0] * len(lengths),
+                "videos/observation.images.front/from_timestamp": (starts / fps).tolist(),
+                "videos/observation.images.front/to_timestamp": ((starts + np.asarray(lengths)) / fps).tolist(),
+            }
+        ),
+        root / "meta" / "episodes" / "chunk-000" / "file-000.parquet",
+    )
+    feats = {
+        "observation.state": {"dtype": "float32", "shape": [6]},
+        "action": {"dtype": "float32", "shape": [3]},
+        "observation.images.depth": {"dtype": "image", "shape": [H, W, 1]},
+        "observation.images.front": {"dtype": "video", "shape": [32, 32, 3]},
+        "timestamp": {"dtype": "float32", "shape": [1]},
+    }
+    (root / "meta" / "info.json").write_text(
+        json.dumps(
+            {
+                "codebase_version": version,
+                "fps": fps,
+                "features": feats,
+                "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+                "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+            }
+        )
+    )
+    return {"state": state, "action": action, "depth": depth, "colours": colours, "lengths": lengths}
+
+
+LEROBOT_MAPPING = {
+    "cameras": {
+        "front": {
+            "depth": "observation.images.depth",
+            "rgb": "observation.images.front",
+            "intrinsics": intrinsics().tolist(),
+            "extrinsics": look_down(0.1, 0.2, 0.9, 0.5).tolist(),
+        }
+    },
+}
+
+
+def test_lerobot_folder_converts_and_trains(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from test_configs_run import TINY_MODEL, TINY_TRAINER
+
+    from fourierpc.cli import main
+
+    root = tmp_path / "so100_drawer"
+    w = write_lerobot(root)
+    assert detect_format(root) == "lerobot"
+    mapping = write_mapping(tmp_path / "lr.yaml", LEROBOT_MAPPING)
+    before = tree_hash(root)
+    files, report = convert(root, tmp_path / "rec", mapping=mapping)
+    assert tree_hash(root) == before and len(files) == 2 and report.frames == 10 and not report.dropped
+    start = 0
+    for f, n, goal in zip(files, w["lengths"], ("open the drawer", "close the drawer")):
+        with H5Episode(f) as ep:
+            assert ep.meta()["goal"] == goal and ep.meta()["task"] == "so100_drawer"
+            np.testing.assert_allclose(ep.array("timestamps"), np.arange(n) / 10, atol=1e-6)
+            np.testing.assert_array_equal(ep.array("actions"), w["action"][start : start + n])
+            np.testing.assert_array_equal(ep.array("states"), w["state"][start : start + n])
+            for t in range(n):
+                cloud, _ = preprocess_frame(ep, t, no_downsampling())
+                ref = unproject(w["depth"][start + t], intrinsics(), look_down(0.1, 0.2, 0.9, 0.5))
+                np.testing.assert_allclose(sorted_rows(cloud), sorted_rows(ref), atol=2e-5)
+                colour = ep.rgb("front", t)[16, 16].astype(int)
+                assert np.abs(colour - np.array(w["colours"][start + t])).max() <= 12  # lossy mpeg4
+        start += n
+    monkeypatch.chdir(tmp_path)
+    args = [
+        "fit",
+        "--config",
+        "real.yaml",
+        *TINY_MODEL,
+        *TINY_TRAINER,
+        f"--data.init_args.recording_dir={root}",
+        f"--data.init_args.mapping={mapping}",
+        f"--data.init_args.cache_dir={tmp_path / 'cache'}",
+        "--data.init_args.image_size=32",
+        "--data.init_args.batch_size=2",
+        "--data.init_args.num_workers=0",
+        "--data.init_args.crop_min=null",
+        "--data.init_args.crop_max=null",
+        "--data.init_args.horizon=4",
+    ]
+    assert main(args) is None
+
+
+def test_bad_lerobot_folders(tmp_path: Path) -> None:
+    root = tmp_path / "old"
+    write_lerobot(root, version="v2.1")
+    with pytest.raises(RecordingError, match=r"codebase_version 'v2.1': only the v3 layout is read"):
+        read_source(root, mapping=LEROBOT_MAPPING)
+    root = tmp_path / "ok"
+    write_lerobot(root)
+    m = {"cameras": {"front": {**LEROBOT_MAPPING["cameras"]["front"], "depth": "observation.images.z"}}}
+    with pytest.raises(MappingError, match=r"feature 'observation.images.z' is not in .*info.json"):
+        read_source(root, mapping=m)
+    m = {"cameras": {"front": {**LEROBOT_MAPPING["cameras"]["front"], "intrinsics": [[1, 0], [0, 1]]}}}
+    with pytest.raises(MappingError, match=r"cameras.front.intrinsics: must be a finite 3x3 matrix"):
+        read_source(root, mapping=m)
+    with pytest.raises(MappingError, match="needs a mapping YAML"):
+        read_source(root)
+    episodes, _ = read_source(root, mapping={**LEROBOT_MAPPING, "episodes": [1]})
+    assert len(episodes) == 1 and episodes[0].meta()["episode"] == 1
+    scan(episodes)
