@@ -106,9 +106,12 @@ def _env_of(data: dict[str, Any]) -> dict[str, Any]:
     return {"name": "precision"}
 
 
-def curve_path(run: Path, step: int, action_steps: int, seed: int, episodes: int, env_kwargs: dict) -> Path:
+def curve_path(
+    run: Path, step: int, action_steps: int, seed: int, episodes: int, env_kwargs: dict, ensemble: float | None = None
+) -> Path:
     """The rollout JSON of one checkpoint, ``action_steps`` value, episode set and env override of a run."""
     tag = "".join(f"_{key}{value}" for key, value in sorted(env_kwargs.items()))
+    tag += f"_te{ensemble:g}" if ensemble is not None else ""
     return run / "curve" / f"step{step:06d}_a{action_steps}_seed{seed}_n{episodes}{tag}.json"
 
 
@@ -127,7 +130,8 @@ def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
             continue
         policy = env = None
         for k in args.action_steps:
-            out = curve_path(run, step, k, args.seed, args.episodes, args.env_kwargs)
+            ensemble = getattr(args, "temporal_ensemble", None)
+            out = curve_path(run, step, k, args.seed, args.episodes, args.env_kwargs, ensemble)
             if out.exists():
                 result = read_results(out)
             else:
@@ -136,10 +140,11 @@ def evaluate_run(run: Path, args: argparse.Namespace) -> list[dict[str, Any]]:
                     env = {**_env_of(data), **args.env_kwargs}
                     policy = load(data)
                 policy.action_steps = min(k, policy.horizon)
+                policy.temporal_ensemble = ensemble
                 result = evaluate(policy, env, episodes=args.episodes, seed=args.seed, progress=args.progress)
                 result.checkpoint = str(ckpt.resolve())
                 result.method = run.name
-                result.extra.update({"global_step": step, "action_steps": k})
+                result.extra.update({"global_step": step, "action_steps": k, "temporal_ensemble": ensemble})
                 write_results(result, out)
             s = result.summary
             med = s["tasks"].get("precision", {}).get("median_metrics", {}) if s["tasks"] else {}
@@ -351,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--action-steps", type=int, nargs="+", default=[10])
     e.add_argument("--steps", type=int, nargs="+", default=None, help="only these checkpoint steps")
     e.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON make_env kwargs (e.g. clearance)")
+    e.add_argument(
+        "--temporal-ensemble", type=float, default=None, help="ACT temporal ensembling weight m (default: off)"
+    )
     e.add_argument("--threads", type=int, default=None)
     e.add_argument("--figure", default=None, help="write the curves as plotly HTML here")
     e.add_argument("--rows", default=None, help="write the curve rows as JSON here")

@@ -48,11 +48,6 @@ def unproject(d_mm: np.ndarray, k: np.ndarray, cam2world: np.ndarray) -> np.ndar
     return world[d.reshape(-1) > 0]
 
 
-def sorted_rows(a: np.ndarray) -> np.ndarray:
-    a = np.round(np.asarray(a, dtype=np.float64), 5)
-    return a[np.lexsort(a.T[::-1])]
-
-
 # --------------------------------------------------------------------------------------------------------
 # ROS bags
 # --------------------------------------------------------------------------------------------------------
@@ -90,6 +85,7 @@ def write_bag(
     with_actions: bool = True,
     camera_frame: str = "cam_optical",
     mcap: bool = False,
+    compressed: bool = False,
 ) -> dict:
     """A bag with depth + camera info + rgb at 10 Hz, /tf_static and a moving /tf, joint states at 50 Hz
     (none inside ``gap``), and commanded actions at 10 Hz, 20 ms after each image. Returns what was written."""
@@ -119,6 +115,7 @@ def write_bag(
         )
 
     Image, Info = T["sensor_msgs/msg/Image"], T["sensor_msgs/msg/CameraInfo"]
+    Compressed = T["sensor_msgs/msg/CompressedImage"]
     k = intrinsics()
     ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
     if ros1:
@@ -134,42 +131,49 @@ def write_bag(
     for i in range(FRAMES):
         t_s = T0 + 0.1 * i
         d = depth_image(i)
-        if encoding == "32FC1":
-            data = (d.astype(np.float32) / 1000).view(np.uint8).ravel()
-            step = W * 4
-        else:
-            data, step = d.view(np.uint8).ravel(), W * 2
-        msgs.append(
-            (
-                t_s,
-                "/cam/depth",
-                Image(
-                    header=header(t_s, camera_frame),
-                    height=H,
-                    width=W,
-                    encoding=encoding,
-                    is_bigendian=0,
-                    step=step,
-                    data=data,
-                ),
-            )
-        )
         rgb = np.full((H, W, 3), (10 * i, 100, 200), dtype=np.uint8)
-        msgs.append(
-            (
-                t_s,
-                "/cam/rgb",
-                Image(
-                    header=header(t_s, camera_frame),
-                    height=H,
-                    width=W,
-                    encoding="rgb8",
-                    is_bigendian=0,
-                    step=W * 3,
-                    data=rgb.ravel(),
-                ),
+        if compressed:  # image_transport's compressedDepth: 12-byte header (format, quant A, quant B) + PNG
+            if encoding == "32FC1":  # quantised inverse depth, inv = A / depth_m + B
+                inv = np.where(d > 0, np.round(5000.0 / np.maximum(d, 1) * 1000 + 10), 0).astype(np.uint16)
+                payload, params = _png(inv), (5000.0, 10.0)
+            else:
+                payload, params = _png(d), (0.0, 0.0)
+            head = np.array([0], "<i4").tobytes() + np.array(params, "<f4").tobytes()
+            fmt = f"{encoding}; compressedDepth png"
+            depth_msg = Compressed(
+                header=header(t_s, camera_frame), format=fmt, data=np.frombuffer(head + payload, dtype=np.uint8)
             )
-        )
+            rgb_msg = Compressed(
+                header=header(t_s, camera_frame),
+                format="rgb8; png compressed rgb8",
+                data=np.frombuffer(_png(rgb), dtype=np.uint8),
+            )
+        else:
+            if encoding == "32FC1":
+                data = (d.astype(np.float32) / 1000).view(np.uint8).ravel()
+                step = W * 4
+            else:
+                data, step = d.view(np.uint8).ravel(), W * 2
+            depth_msg = Image(
+                header=header(t_s, camera_frame),
+                height=H,
+                width=W,
+                encoding=encoding,
+                is_bigendian=0,
+                step=step,
+                data=data,
+            )
+            rgb_msg = Image(
+                header=header(t_s, camera_frame),
+                height=H,
+                width=W,
+                encoding="rgb8",
+                is_bigendian=0,
+                step=W * 3,
+                data=rgb.ravel(),
+            )
+        msgs.append((t_s, "/cam/depth", depth_msg))
+        msgs.append((t_s, "/cam/rgb", rgb_msg))
         info_kw = {
             "K" if ros1 else "k": k.ravel(),
             "D" if ros1 else "d": np.zeros(5),
@@ -232,8 +236,8 @@ def write_bag(
     msgs.append((0.5, "/tf_static", T["tf2_msgs/msg/TFMessage"](transforms=[tfs(0.5, "world", "base_link", BASE)])))
     msgs.sort(key=lambda x: x[0])
     types = {
-        "/cam/depth": Image,
-        "/cam/rgb": Image,
+        "/cam/depth": Compressed if compressed else Image,
+        "/cam/rgb": Compressed if compressed else Image,
         "/cam/info": Info,
         "/action": T["std_msgs/msg/Float64MultiArray"],
         "/tf": T["tf2_msgs/msg/TFMessage"],
@@ -263,13 +267,18 @@ def write_mapping(path: Path, mapping: dict) -> Path:
     return path
 
 
-@pytest.mark.parametrize(("ros1", "mcap"), [(False, False), (False, True), (True, False)], ids=["ros2", "mcap", "ros1"])
+@pytest.mark.parametrize(
+    ("ros1", "mcap", "compressed"),
+    [(False, False, False), (False, True, False), (True, False, False), (False, False, True)],
+    ids=["ros2", "mcap", "ros1", "compressedDepth"],
+)
 @pytest.mark.parametrize("encoding", ["16UC1", "32FC1"])
 def test_bag_converts_clouds_states_and_actions_on_their_timestamps(
-    tmp_path: Path, ros1: bool, mcap: bool, encoding: str
+    tmp_path: Path, ros1: bool, mcap: bool, compressed: bool, encoding: str
 ) -> None:
     bag = tmp_path / ("demo.bag" if ros1 else "demo")
-    written = write_bag(bag, ros1, encoding, mcap=mcap)
+    written = write_bag(bag, ros1, encoding, mcap=mcap, compressed=compressed)
+    atol = 2e-4 if (compressed and encoding == "32FC1") else 2e-5  # quantised inverse depth: < 0.1 mm here
     if mcap:
         assert list(bag.glob("*.mcap")) and detect_format(next(bag.glob("*.mcap"))) == "rosbag"
     mapping = write_mapping(tmp_path / "rig.yaml", BAG_MAPPING)
@@ -296,7 +305,7 @@ def test_bag_converts_clouds_states_and_actions_on_their_timestamps(
             cloud, _ = preprocess_frame(ep, t, no_downsampling())
             ref = unproject(depth_image(i), intrinsics(), BASE @ hand(T0 + 0.1 * i))
             assert cloud.shape == ref.shape
-            np.testing.assert_allclose(sorted_rows(cloud), sorted_rows(ref), atol=2e-5)
+            np.testing.assert_allclose(cloud, ref, atol=atol)  # pixel order kept
 
 
 def test_bag_interpolation_and_control_rate(tmp_path: Path) -> None:
@@ -634,7 +643,7 @@ def test_lerobot_folder_converts_and_trains(tmp_path: Path, monkeypatch: pytest.
             for t in range(n):
                 cloud, _ = preprocess_frame(ep, t, no_downsampling())
                 ref = unproject(w["depth"][start + t], intrinsics(), look_down(0.1, 0.2, 0.9, 0.5))
-                np.testing.assert_allclose(sorted_rows(cloud), sorted_rows(ref), atol=2e-5)
+                np.testing.assert_allclose(cloud, ref, atol=2e-5)
                 colour = ep.rgb("front", t)[16, 16].astype(int)
                 assert np.abs(colour - np.array(w["colours"][start + t])).max() <= 12  # lossy mpeg4
         start += n

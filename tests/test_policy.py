@@ -155,6 +155,26 @@ def test_select_action_queue_and_history() -> None:
         pol.select_action(cur[0], GOALS[0])
 
 
+@pytest.mark.parametrize("m", [0.0, 0.5, -0.5])
+def test_temporal_ensemble_is_the_weighted_mean_of_every_chunk_covering_the_step(m: float) -> None:
+    batch = collate(make_samples(2, 4, 2))
+    pol = _policy(action_steps=1, temporal_ensemble=m).eval()
+    obs, goals = batch["obs"], list(GOALS)
+    pol.reset(seed=3)
+    got = [pol.select_action(obs, goals) for _ in range(6)]
+    gen = torch.Generator().manual_seed(3)
+    chunks = [pol.predict_action_chunk(obs, goals, generator=gen) for _ in range(6)]  # the same noise draws
+    for t in range(6):
+        made = list(range(max(0, t - pol.horizon + 1), t + 1))  # chunks still covering step t, oldest first
+        preds = torch.stack([chunks[c][:, t - c] for c in made], 1)
+        w = torch.exp(-m * torch.arange(len(made), dtype=preds.dtype))
+        torch.testing.assert_close(got[t], (preds * (w / w.sum())[None, :, None]).sum(1))
+    # the first step has one chunk only: its first action, exactly
+    torch.testing.assert_close(got[0], chunks[0][:, 0])
+    with pytest.raises(ValueError, match="batch changed"):
+        pol.select_action(obs[0], GOALS[0])
+
+
 def test_ema_update_and_deployable_share_weights(tiny_batch) -> None:  # noqa: ANN001
     model = DiffusionPolicy(
         TinyEncoder(), LearnedGoalEmbedding(list(GOALS), dim=16), action_dim=2, horizon=4, ema_decay=0.9, **SMALL

@@ -41,6 +41,7 @@ POLICY_ARGS = (
     "num_steps",
     "sampler",
     "action_steps",
+    "temporal_ensemble",
     "cache_kv",
 )
 """Hyper-parameters of ``DiffusionPolicy`` that are passed on to ``Policy``."""
@@ -120,6 +121,10 @@ class Policy(nn.Module):
         sampler: ``"ddim"``, ``"euler"`` or ``"heun"``.
         action_steps: Actions of each chunk that ``select_action`` executes before re-planning
             (``None``: the whole chunk).
+        temporal_ensemble: ``None``: off. A number ``m``: ``select_action`` predicts a chunk at every step
+            and executes the weighted mean of every chunk's prediction for the current step, with weight
+            ``exp(-m * i)`` for the ``i``-th oldest (ACT's temporal ensembling, Zhao et al. 2023; ``m > 0``
+            favours older predictions, ``m < 0`` newer ones, 0 weighs them equally). Overrides ``action_steps``.
         cache_kv: Reuse the observation tokens' keys and values across denoising steps (not possible with
             ``attention="full"``, where it is ignored).
         proprio_fourier: Also map the raw proprioception with the paper's Fourier features (L=16, 4 m .. 2 cm)
@@ -167,6 +172,7 @@ class Policy(nn.Module):
         num_steps: int = 10,
         sampler: str = "ddim",
         action_steps: int | None = None,
+        temporal_ensemble: float | None = None,
         cache_kv: bool = True,
         proprio_fourier: bool = False,
         ego_frame: Sequence[int] | None = None,
@@ -230,6 +236,7 @@ class Policy(nn.Module):
         self.num_steps = num_steps
         self.sampler = sampler
         self.action_steps = action_steps if action_steps is not None else horizon
+        self.temporal_ensemble = None if temporal_ensemble is None else float(temporal_ensemble)
         self.cache_kv = cache_kv
         self.edm = EDM(sigma_data, sigma_min, sigma_max, noise_distribution, p_mean=p_mean, p_std=p_std)
 
@@ -265,6 +272,7 @@ class Policy(nn.Module):
         )
         self._queue: Tensor | None = None
         self._queue_pos = 0
+        self._chunks: list[Tensor] = []  # temporal ensembling: past chunks, newest first
         self._frames: list[Observation] = []
         self._generator: torch.Generator | None = None
 
@@ -511,6 +519,7 @@ class Policy(nn.Module):
         """
         self._queue = None
         self._queue_pos = 0
+        self._chunks = []
         self._frames = []
         if seed is not None:
             self._generator = torch.Generator(device=self.action_norm.low.device).manual_seed(seed)
@@ -532,6 +541,8 @@ class Policy(nn.Module):
         """One action per environment from an action queue (receding horizon).
 
         When the queue is empty a chunk is predicted and its first ``action_steps`` actions are queued.
+        With ``temporal_ensemble`` set, a chunk is predicted at every call and the action is the weighted
+        mean of the predictions every chunk still covering this step makes for it.
         With ``history > 1`` the policy keeps the last ``history`` frames itself: pass only the current one.
 
         Args:
@@ -545,6 +556,17 @@ class Policy(nn.Module):
         b = obs.batch_size
         if self._queue is not None and self._queue.shape[0] != b:
             raise ValueError(f"Policy.select_action: batch changed from {self._queue.shape[0]} to {b}; call reset()")
+        if self.temporal_ensemble is not None:
+            if self._chunks and self._chunks[0].shape[0] != b:
+                raise ValueError(
+                    f"Policy.select_action: batch changed from {self._chunks[0].shape[0]} to {b}; call reset()"
+                )
+            self._chunks = [self.predict_action_chunk(frames, goal), *self._chunks[: self.horizon - 1]]
+            # chunk j (made j steps ago) predicts this step at its index j; the oldest has rank 0
+            preds = torch.stack([c[:, j] for j, c in enumerate(self._chunks)], dim=1)  # [B, K, A]
+            rank = torch.arange(len(self._chunks) - 1, -1, -1, dtype=preds.dtype, device=preds.device)
+            w = torch.exp(-self.temporal_ensemble * rank)
+            return (preds * (w / w.sum())[None, :, None]).sum(dim=1)
         if self._queue is None or self._queue_pos >= self._queue.shape[1]:
             self._queue = self.predict_action_chunk(frames, goal)[:, : self.action_steps]
             self._queue_pos = 0

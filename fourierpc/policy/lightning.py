@@ -53,6 +53,7 @@ class DiffusionPolicy(pl.LightningModule):
         num_steps: Denoising steps when sampling.
         sampler: ``"ddim"``, ``"euler"`` or ``"heun"``.
         action_steps: Actions executed per chunk by ``select_action`` (``None``: all ``horizon``).
+        temporal_ensemble: ``None`` (off) or ACT's ensembling weight ``m`` (see [`Policy`][fourierpc.policy.Policy]).
         cache_kv: Reuse the observation keys/values across denoising steps.
         proprio_fourier: Map the raw proprioception with the paper's Fourier features too (beside the
             standardised values) before the proprio token.
@@ -96,6 +97,7 @@ class DiffusionPolicy(pl.LightningModule):
         num_steps: int = 10,
         sampler: str = "ddim",
         action_steps: int | None = None,
+        temporal_ensemble: float | None = None,
         cache_kv: bool = True,
         proprio_fourier: bool = False,
         ego_frame: list[int] | None = None,

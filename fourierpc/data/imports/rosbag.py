@@ -5,7 +5,8 @@ One bag is one episode. The mapping YAML names the topics (see the "Bring your o
     world_frame: world                  # the frame clouds are expressed in
     cameras:
       front:
-        depth: /camera/depth/image_rect_raw      # sensor_msgs/Image, 16UC1 / mono16 (mm) or 32FC1 (m)
+        depth: /camera/depth/image_rect_raw      # sensor_msgs/Image, 16UC1 / mono16 (mm) or 32FC1 (m),
+                                                 # or CompressedImage (.../compressedDepth)
         info: /camera/depth/camera_info          # sensor_msgs/CameraInfo (K)
         rgb: /camera/color/image_raw             # optional: rgb8 / bgr8 / rgba8 / bgra8 / mono8
         frame: camera_depth_optical_frame        # optional: default the depth header's frame_id
@@ -23,6 +24,7 @@ cameras move with the chain); ROS optical frames already have the OpenCV axes th
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Mapping
 from dataclasses import fields, is_dataclass
@@ -105,8 +107,41 @@ def _stamp(msg: Any, bag_ns: int) -> float:
     return bag_ns * 1e-9
 
 
+def _compressed(msg: Any, kind: str, where: str, stamp: float) -> np.ndarray:
+    """``sensor_msgs/CompressedImage``: ``compressedDepth`` PNG depth, or a PNG/JPEG colour image."""
+    from PIL import Image
+
+    fmt = str(msg.format)
+    data = bytes(np.asarray(msg.data, dtype=np.uint8))
+    if kind == "depth":
+        if "compresseddepth" not in fmt.lower():
+            raise RecordingError(
+                f"{where} at t={stamp:.3f} s: compressed depth format {fmt!r} cannot be read "
+                "(expected image_transport's '16UC1; compressedDepth png' or '32FC1; compressedDepth png')"
+            )
+        # compressed_depth_image_transport: a 12-byte header (int32 format, float32 depthQuantA, depthQuantB)
+        quant = np.frombuffer(data[4:12], dtype="<f4")
+        try:
+            with Image.open(io.BytesIO(data[12:])) as img:
+                raw = np.array(img)
+        except OSError as err:
+            raise RecordingError(f"{where} at t={stamp:.3f} s: compressedDepth PNG unreadable ({err})") from err
+        if fmt.split(";")[0].strip().upper() == "32FC1":  # quantised inverse depth
+            inv = raw.astype(np.float32)
+            metres = np.where(inv > 0, quant[0] / np.maximum(inv - quant[1], 1e-12), 0.0)
+            return (metres * 1000.0).astype(np.float32)
+        return raw.astype(np.uint16)
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            return np.array(img.convert("RGB"))
+    except OSError as err:
+        raise RecordingError(f"{where} at t={stamp:.3f} s: compressed image ({fmt!r}) unreadable ({err})") from err
+
+
 def _image(msg: Any, kind: str, where: str, stamp: float) -> np.ndarray:
-    """``sensor_msgs/Image`` to ``(H, W)`` depth in mm (uint16 or float32) or ``(H, W, 3)`` uint8 RGB."""
+    """An image message to ``(H, W)`` depth in mm (uint16 or float32) or ``(H, W, 3)`` uint8 RGB."""
+    if hasattr(msg, "format") and not hasattr(msg, "encoding"):
+        return _compressed(msg, kind, where, stamp)
     enc = str(msg.encoding).lower()
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     buf = np.asarray(msg.data, dtype=np.uint8)
