@@ -9,13 +9,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fourierpc._io import atomic_path
 from fourierpc.data.store import CorruptCacheError, EpisodeCache
 
 __all__ = ["data_main", "info_text", "show_html"]
@@ -205,15 +205,8 @@ def show_html(
     )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
-    os.close(fd)
-    try:
+    with atomic_path(out) as tmp:
         fig.write_html(tmp, include_plotlyjs=True, full_html=True)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
     return {"points": int(len(points)), "crop_min": crop_min, "crop_max": crop_max, "out": str(out)}
 
 

@@ -45,8 +45,6 @@ from __future__ import annotations
 import inspect
 import json
 import os
-import shutil
-import tempfile
 import warnings
 import zlib
 from abc import ABC, abstractmethod
@@ -61,6 +59,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fourierpc._io import atomic_folder, atomic_path
 from fourierpc.data.base import BaseDataModule
 from fourierpc.data.store import Episode, EpisodeWriter
 from fourierpc.geometry import EmptyCloudError, PointCloudPreprocessor, depth_to_points
@@ -612,9 +611,7 @@ def write_h5_episode(path: str | os.PathLike[str], source: EpisodeSource) -> Non
     meta = dict(source.meta())
     goal, task = str(meta.pop("goal", "")), str(meta.pop("task", ""))
     t_len = source.num_frames
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = REAL_FORMAT
             f.attrs["goal"] = goal
@@ -666,11 +663,6 @@ def write_h5_episode(path: str | os.PathLike[str], source: EpisodeSource) -> Non
                     )
                     for t in range(t_len):
                         ds[t] = source.rgb(cam, t)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def convert_folder(src: str | os.PathLike[str], dst: str | os.PathLike[str], overwrite: bool = False) -> list[Path]:
@@ -699,19 +691,11 @@ def convert_folder(src: str | os.PathLike[str], dst: str | os.PathLike[str], ove
     episodes = open_recording(src_path)
     if not all(isinstance(e, FolderEpisode) for e in episodes):
         raise RecordingError(f"{src_path}: is already in the recording format (HDF5); nothing to convert")
-    dst_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dst_path.name}.tmp-", dir=dst_path.parent))
-    try:
-        from tqdm.auto import tqdm
+    from tqdm.auto import tqdm
 
+    with atomic_folder(dst_path, overwrite=overwrite) as tmp:
         for i, ep in enumerate(tqdm(episodes, desc="convert", unit="episode")):
             write_h5_episode(tmp / f"episode_{i:06d}.h5", ep)
-        if dst_path.exists():
-            shutil.rmtree(dst_path)
-        os.replace(tmp, dst_path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return sorted(dst_path.glob("*.h5"))
 
 

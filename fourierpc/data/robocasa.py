@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from fourierpc._io import atomic_path
 from fourierpc.data.base import BaseDataModule, resolve_sources
 from fourierpc.data.store import Episode, EpisodeWriter
 from fourierpc.geometry import PointCloudPreprocessor
@@ -155,9 +155,7 @@ def replay_to_depth(
     """
     src, dst = Path(src), Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".part", dir=dst.parent)
-    os.close(fd)
-    try:
+    with atomic_path(dst) as tmp:
         shutil.copyfile(src, tmp)
         with h5py.File(tmp, "r+") as f:
             env_args = read_env_args(f)
@@ -197,11 +195,6 @@ def replay_to_depth(
                     )
             finally:
                 env.close()
-        os.replace(tmp, dst)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
     return dst
 
 

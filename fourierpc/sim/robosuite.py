@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -36,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fourierpc._io import atomic_path
 from fourierpc.geometry import PointCloudPreprocessor
 from fourierpc.types import Observation
 
@@ -554,66 +554,62 @@ def record_robosuite_demos(
     goal = ROBOSUITE_GOALS.get(env_name, f"Solve {env_name}.")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    os.close(fd)
     max_attempts = max_attempts if max_attempts is not None else 5 * num
     successes = attempts = 0
     try:
-        with h5py.File(tmp, "w") as f:
-            data = f.create_group("data")
-            total = 0
-            while successes < num and attempts < max_attempts:
-                seed_robosuite(env, seed + attempts)
-                attempts += 1
-                obs = env.reset()
-                expert.reset(env)
-                xml = env.sim.model.get_xml()
-                states, actions, rewards, low_dim = [], [], [], {k: [] for k in LOW_DIM_KEYS if k in obs}
-                first_success = None
-                for t in range(max_steps):
-                    states.append(np.asarray(env.sim.get_state().flatten(), dtype=np.float64))
-                    for k in low_dim:
-                        low_dim[k].append(np.asarray(obs[k], dtype=np.float64))
-                    action = expert.act(env)
-                    obs, reward, _, _ = env.step(action)
-                    actions.append(action)
-                    rewards.append(float(reward))
-                    if first_success is None and env._check_success():
-                        first_success = t
-                    if first_success is not None and t >= first_success + hold_steps:
-                        break
-                if first_success is None:
-                    continue
-                n = len(actions)
-                demo = data.create_group(f"demo_{successes}")
-                demo.create_dataset("actions", data=np.asarray(actions, dtype=np.float64))
-                demo.create_dataset("states", data=np.asarray(states))
-                demo.create_dataset("rewards", data=np.asarray(rewards))
-                dones = np.zeros(n, dtype=np.int64)
-                dones[-1] = 1
-                demo.create_dataset("dones", data=dones)
-                for k, v in low_dim.items():
-                    demo.create_dataset(f"obs/{k}", data=np.asarray(v))
-                demo.attrs["model_file"] = xml
-                demo.attrs["ep_meta"] = json.dumps({"lang": goal, "seed": seed + attempts - 1})
-                demo.attrs["num_samples"] = n
-                total += n
-                successes += 1
-            names = [f"demo_{i}" for i in range(successes)]
-            n_valid = max(1, successes // 10) if successes > 1 else 0
-            f.create_dataset("mask/train", data=np.array(names[n_valid:], dtype="S"))
-            f.create_dataset("mask/valid", data=np.array(names[:n_valid], dtype="S"))
-            data.attrs["total"] = total
-            data.attrs["env_args"] = json.dumps(
-                {"env_name": env_name, "type": 1, "env_version": robosuite.__version__, "env_kwargs": env_kwargs}
-            )
-        if successes < num:
-            raise RuntimeError(f"{env_name}: only {successes}/{attempts} scripted attempts succeeded (wanted {num})")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        with atomic_path(path) as tmp:
+            with h5py.File(tmp, "w") as f:
+                data = f.create_group("data")
+                total = 0
+                while successes < num and attempts < max_attempts:
+                    seed_robosuite(env, seed + attempts)
+                    attempts += 1
+                    obs = env.reset()
+                    expert.reset(env)
+                    xml = env.sim.model.get_xml()
+                    states, actions, rewards, low_dim = [], [], [], {k: [] for k in LOW_DIM_KEYS if k in obs}
+                    first_success = None
+                    for t in range(max_steps):
+                        states.append(np.asarray(env.sim.get_state().flatten(), dtype=np.float64))
+                        for k in low_dim:
+                            low_dim[k].append(np.asarray(obs[k], dtype=np.float64))
+                        action = expert.act(env)
+                        obs, reward, _, _ = env.step(action)
+                        actions.append(action)
+                        rewards.append(float(reward))
+                        if first_success is None and env._check_success():
+                            first_success = t
+                        if first_success is not None and t >= first_success + hold_steps:
+                            break
+                    if first_success is None:
+                        continue
+                    n = len(actions)
+                    demo = data.create_group(f"demo_{successes}")
+                    demo.create_dataset("actions", data=np.asarray(actions, dtype=np.float64))
+                    demo.create_dataset("states", data=np.asarray(states))
+                    demo.create_dataset("rewards", data=np.asarray(rewards))
+                    dones = np.zeros(n, dtype=np.int64)
+                    dones[-1] = 1
+                    demo.create_dataset("dones", data=dones)
+                    for k, v in low_dim.items():
+                        demo.create_dataset(f"obs/{k}", data=np.asarray(v))
+                    demo.attrs["model_file"] = xml
+                    demo.attrs["ep_meta"] = json.dumps({"lang": goal, "seed": seed + attempts - 1})
+                    demo.attrs["num_samples"] = n
+                    total += n
+                    successes += 1
+                names = [f"demo_{i}" for i in range(successes)]
+                n_valid = max(1, successes // 10) if successes > 1 else 0
+                f.create_dataset("mask/train", data=np.array(names[n_valid:], dtype="S"))
+                f.create_dataset("mask/valid", data=np.array(names[:n_valid], dtype="S"))
+                data.attrs["total"] = total
+                data.attrs["env_args"] = json.dumps(
+                    {"env_name": env_name, "type": 1, "env_version": robosuite.__version__, "env_kwargs": env_kwargs}
+                )
+            if successes < num:
+                raise RuntimeError(
+                    f"{env_name}: only {successes}/{attempts} scripted attempts succeeded (wanted {num})"
+                )
     finally:
         env.close()
     return {"successes": successes, "attempts": attempts, "success_rate": successes / attempts, "path": str(path)}

@@ -223,3 +223,31 @@ def test_cache_files_hold_no_pickle(tmp_path: Path) -> None:
     with h5py.File(path / "episodes.h5", "r") as f:
         f.visititems(lambda name, obj: dtypes.append((name, obj.dtype)) if isinstance(obj, h5py.Dataset) else None)
     assert dtypes and all(dt.kind in "iuf" for _, dt in dtypes), dtypes  # numbers only: no object/opaque data
+
+
+def test_one_atomic_helper_for_files_and_folders(tmp_path: Path) -> None:
+    from fourierpc._io import atomic_folder, atomic_path, atomic_write_text
+
+    target = tmp_path / "sub" / "out.h5"
+    with pytest.raises(RuntimeError, match="boom"), atomic_path(target) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("boom")
+    assert not target.exists() and list(target.parent.iterdir()) == []  # no temporary left behind
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(b"whole")
+    assert target.read_bytes() == b"whole"
+    atomic_write_text(target, "text")
+    assert target.read_text() == "text" and [p.name for p in target.parent.iterdir()] == ["out.h5"]
+    folder = tmp_path / "rec"
+    with atomic_folder(folder) as tmp:
+        (tmp / "a").write_text("1")
+    with pytest.raises(FileExistsError, match="already exists"), atomic_folder(folder):
+        pass
+    with pytest.raises(KeyboardInterrupt), atomic_folder(folder, overwrite=True) as tmp:
+        (tmp / "b").write_text("2")
+        raise KeyboardInterrupt
+    assert [p.name for p in folder.iterdir()] == ["a"]  # the old folder survives an interrupted overwrite
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec", "sub"]
+    with atomic_folder(folder, overwrite=True) as tmp:
+        (tmp / "b").write_text("2")
+    assert [p.name for p in folder.iterdir()] == ["b"]

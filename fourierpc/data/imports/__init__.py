@@ -18,12 +18,11 @@ Install the readers with ``pip install fourierpc[import]``.
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from fourierpc._io import atomic_folder
 from fourierpc.data.imports._common import (
     ArrayEpisode,
     CameraStream,
@@ -187,16 +186,8 @@ def convert(
     if dst.exists() and not overwrite:
         raise FileExistsError(f"{dst}: already exists (pass overwrite=True / --overwrite to replace it)")
     episodes, report = read_source(src_path, fmt, mapping)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.tmp-", dir=dst.parent))
-    try:
+    with atomic_folder(dst, overwrite=overwrite) as tmp:
         for i, ep in enumerate(tqdm(episodes, desc=f"convert {fmt or detect_format(src_path)}", unit="episode")):
             with ep:
                 write_h5_episode(tmp / f"episode_{i:06d}.h5", ep)
-        if dst.exists():
-            shutil.rmtree(dst)
-        os.replace(tmp, dst)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return sorted(dst.glob("*.h5")), report
