@@ -48,6 +48,24 @@ def unproject(d_mm: np.ndarray, k: np.ndarray, cam2world: np.ndarray) -> np.ndar
     return world[d.reshape(-1) > 0]
 
 
+def tiny_fit(tmp_path: Path, *data_args: str) -> None:
+    """One-batch ``fourierpc fit`` with the shipped ``real.yaml`` (tiny sizes, no crop box) on a source."""
+    from test_configs_run import TINY_MODEL, TINY_TRAINER
+
+    from fourierpc.cli import main
+
+    common = ["batch_size=2", "num_workers=0", "crop_min=null", "crop_max=null", "horizon=4"]
+    args = [
+        "fit",
+        "--config",
+        "real.yaml",
+        *TINY_MODEL,
+        *TINY_TRAINER,
+        f"--data.init_args.cache_dir={tmp_path / 'cache'}",
+    ]
+    assert main([*args, *(f"--data.init_args.{a}" for a in common), *data_args]) is None
+
+
 # --------------------------------------------------------------------------------------------------------
 # ROS bags
 # --------------------------------------------------------------------------------------------------------
@@ -322,9 +340,6 @@ def test_bag_interpolation_and_control_rate(tmp_path: Path) -> None:
 
 
 def test_bag_folder_trains_through_the_shipped_real_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from test_configs_run import TINY_MODEL, TINY_TRAINER
-
-    from fourierpc.cli import main
 
     bags = tmp_path / "bags"
     bags.mkdir()
@@ -333,23 +348,12 @@ def test_bag_folder_trains_through_the_shipped_real_config(tmp_path: Path, monke
     mapping = write_mapping(tmp_path / "rig.yaml", BAG_MAPPING)
     assert len(open_recording(bags, mapping)) == 2
     monkeypatch.chdir(tmp_path)
-    args = [
-        "fit",
-        "--config",
-        "real.yaml",
-        *TINY_MODEL,
-        *TINY_TRAINER,
+    tiny_fit(
+        tmp_path,
         f"--data.init_args.paths=[{bags}]",
         f"--data.init_args.mapping={mapping}",
-        f"--data.init_args.cache_dir={tmp_path / 'cache'}",
         "--data.init_args.image_size=32",
-        "--data.init_args.batch_size=2",
-        "--data.init_args.num_workers=0",
-        "--data.init_args.crop_min=null",
-        "--data.init_args.crop_max=null",
-        "--data.init_args.horizon=4",
-    ]
-    assert main(args) is None
+    )
     dm = RealRobotDataModule(
         paths=[str(bags)],
         mapping=str(mapping),
@@ -459,9 +463,9 @@ def test_dp3_store_converts_exactly(tmp_path: Path, zarr_format: int) -> None:
 
 
 def test_dp3_store_trains_directly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from test_configs_run import ENCODER, TINY_MODEL, TINY_TRAINER
+    from test_configs_run import ENCODER
 
-    from fourierpc.cli import main, resolve_config
+    from fourierpc.cli import resolve_config
 
     store = tmp_path / "pour.zarr"
     w = write_dp3(store, 2, lengths=(6, 6), channels=3)
@@ -481,24 +485,13 @@ def test_dp3_store_trains_directly(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     np.testing.assert_allclose(dm.cache.frame(1, 2)["points"], w["clouds"][8], atol=1e-4)  # 0.1 mm cache steps
     monkeypatch.chdir(tmp_path)
     enc = [f"--model.init_args.encoder.init_args.{a}" for a in ENCODER["PointPatch"]]
-    args = [
-        "fit",
-        "--config",
-        "real.yaml",
-        *TINY_MODEL,
-        *TINY_TRAINER,
+    tiny_fit(
+        tmp_path,
         f"--model.init_args.encoder={resolve_config('encoders/point_patch.yaml')}",
         *enc,
         f"--data.init_args.recording_dir={store}",
-        f"--data.init_args.cache_dir={tmp_path / 'cache'}",
         "--data.init_args.use_rgb=false",
-        "--data.init_args.batch_size=2",
-        "--data.init_args.num_workers=0",
-        "--data.init_args.crop_min=null",
-        "--data.init_args.crop_max=null",
-        "--data.init_args.horizon=4",
-    ]
-    assert main(args) is None
+    )
 
 
 def test_bad_dp3_stores(tmp_path: Path) -> None:
@@ -622,9 +615,6 @@ LEROBOT_MAPPING = {
 
 
 def test_lerobot_folder_converts_and_trains(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from test_configs_run import TINY_MODEL, TINY_TRAINER
-
-    from fourierpc.cli import main
 
     root = tmp_path / "so100_drawer"
     w = write_lerobot(root)
@@ -648,23 +638,12 @@ def test_lerobot_folder_converts_and_trains(tmp_path: Path, monkeypatch: pytest.
                 assert np.abs(colour - np.array(w["colours"][start + t])).max() <= 12  # lossy mpeg4
         start += n
     monkeypatch.chdir(tmp_path)
-    args = [
-        "fit",
-        "--config",
-        "real.yaml",
-        *TINY_MODEL,
-        *TINY_TRAINER,
+    tiny_fit(
+        tmp_path,
         f"--data.init_args.recording_dir={root}",
         f"--data.init_args.mapping={mapping}",
-        f"--data.init_args.cache_dir={tmp_path / 'cache'}",
         "--data.init_args.image_size=32",
-        "--data.init_args.batch_size=2",
-        "--data.init_args.num_workers=0",
-        "--data.init_args.crop_min=null",
-        "--data.init_args.crop_max=null",
-        "--data.init_args.horizon=4",
-    ]
-    assert main(args) is None
+    )
 
 
 def test_bad_lerobot_folders(tmp_path: Path) -> None:

@@ -77,6 +77,7 @@ __all__ = [
     "convert_folder",
     "default_preprocessor",
     "open_recording",
+    "output_outside",
     "preprocess_frame",
     "write_h5_episode",
 ]
@@ -665,6 +666,29 @@ def write_h5_episode(path: str | os.PathLike[str], source: EpisodeSource) -> Non
                         ds[t] = source.rgb(cam, t)
 
 
+def output_outside(src: str | os.PathLike[str], dst: str | os.PathLike[str], overwrite: bool) -> tuple[Path, Path]:
+    """Check a conversion's output folder: outside the source, and new unless ``overwrite``.
+
+    Args:
+        src: The source.
+        dst: The output folder.
+        overwrite: Whether an existing ``dst`` may be replaced.
+
+    Returns:
+        ``(src, dst)`` resolved.
+
+    Raises:
+        RecordingError: If ``dst`` is the source or inside it.
+        FileExistsError: If ``dst`` exists and ``overwrite`` is false.
+    """
+    src_path, dst_path = Path(src).resolve(), Path(dst).resolve()
+    if dst_path == src_path or src_path in dst_path.parents:
+        raise RecordingError(f"{dst_path}: output must lie outside the source {src_path} (sources are never modified)")
+    if dst_path.exists() and not overwrite:
+        raise FileExistsError(f"{dst_path}: already exists (pass overwrite=True / --overwrite to replace it)")
+    return src_path, dst_path
+
+
 def convert_folder(src: str | os.PathLike[str], dst: str | os.PathLike[str], overwrite: bool = False) -> list[Path]:
     """Convert a plain frame folder into the recording format.
 
@@ -683,11 +707,7 @@ def convert_folder(src: str | os.PathLike[str], dst: str | os.PathLike[str], ove
         RecordingError: If the source is malformed (naming file, frame and key) or ``dst`` is unusable.
         FileExistsError: If ``dst`` exists and ``overwrite`` is false.
     """
-    src_path, dst_path = Path(src).resolve(), Path(dst).resolve()
-    if dst_path == src_path or src_path in dst_path.parents:
-        raise RecordingError(f"{dst_path}: output must lie outside the source {src_path} (sources are never modified)")
-    if dst_path.exists() and not overwrite:
-        raise FileExistsError(f"{dst_path}: already exists (pass overwrite=True / --overwrite to replace it)")
+    src_path, dst_path = output_outside(src, dst, overwrite)
     episodes = open_recording(src_path)
     if not all(isinstance(e, FolderEpisode) for e in episodes):
         raise RecordingError(f"{src_path}: is already in the recording format (HDF5); nothing to convert")

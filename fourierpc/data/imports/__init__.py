@@ -31,7 +31,7 @@ from fourierpc.data.imports._common import (
     MappingError,
     load_mapping,
 )
-from fourierpc.data.real import EpisodeSource, RecordingError, write_h5_episode
+from fourierpc.data.real import EpisodeSource, RecordingError, output_outside, write_h5_episode
 
 __all__ = [
     "FORMATS",
@@ -180,11 +180,7 @@ def convert(
     """
     from tqdm.auto import tqdm
 
-    src_path, dst = Path(src).resolve(), Path(out).resolve()
-    if dst == src_path or src_path in dst.parents:
-        raise RecordingError(f"{dst}: output must lie outside the source {src_path} (sources are never modified)")
-    if dst.exists() and not overwrite:
-        raise FileExistsError(f"{dst}: already exists (pass overwrite=True / --overwrite to replace it)")
+    src_path, dst = output_outside(src, out, overwrite)
     episodes, report = read_source(src_path, fmt, mapping)
     with atomic_folder(dst, overwrite=overwrite) as tmp:
         for i, ep in enumerate(tqdm(episodes, desc=f"convert {fmt or detect_format(src_path)}", unit="episode")):
