@@ -21,6 +21,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from fourierpc._names import COMPONENT_MODULES
+
 __all__ = [
     "COMMANDS",
     "LIGHTNING_VERBS",
@@ -191,22 +193,9 @@ class ConfigError(ValueError):
     """A ``--config`` file or command-line value that cannot be used (printed as one line, exit code 2)."""
 
 
-_COMPONENT_MODULES = (
-    "fourierpc.features",
-    "fourierpc.transforms",
-    "fourierpc.encoders",
-    "fourierpc.goals",
-    "fourierpc.diffusion",
-    "fourierpc.policy",
-    "fourierpc.data",
-    "fourierpc.sim",
-    "fourierpc.callbacks",
-)
-
-
 def _short_class_names() -> list[str]:
     names = []
-    for mod in _COMPONENT_MODULES:
+    for mod in COMPONENT_MODULES:
         module = importlib.import_module(mod)
         names += [n for n in getattr(module, "__all__", []) if isinstance(getattr(module, n, None), type)]
     return sorted(set(names))
@@ -253,7 +242,7 @@ def check_lightning_argv(argv: Sequence[str]) -> None:
                 close = difflib.get_close_matches(value, known, n=3, cutoff=0.5)
                 hint = f"; did you mean {', '.join(close)}?" if close else ""
                 raise ConfigError(
-                    f"{key}: unknown class {value!r}{hint} (short names resolve in {', '.join(_COMPONENT_MODULES)}; "
+                    f"{key}: unknown class {value!r}{hint} (short names resolve in {', '.join(COMPONENT_MODULES)}; "
                     "otherwise give a full import path)"
                 )
         i += 1
@@ -261,7 +250,7 @@ def check_lightning_argv(argv: Sequence[str]) -> None:
 
 def _import_components() -> None:
     """Import the subpackages whose classes YAML may name by short class name."""
-    for mod in _COMPONENT_MODULES:
+    for mod in COMPONENT_MODULES:
         importlib.import_module(mod)
 
 

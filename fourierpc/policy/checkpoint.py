@@ -11,17 +11,10 @@ from typing import Any
 import torch
 from torch import nn
 
+from fourierpc._names import COMPONENT_MODULES, find_short_name
 from fourierpc.policy.core import POLICY_ARGS, Policy, default_goal_encoder
 
 __all__ = ["instantiate", "load"]
-
-_SHORT_NAME_MODULES = (
-    "fourierpc.encoders",
-    "fourierpc.features",
-    "fourierpc.goals",
-    "fourierpc.policy",
-    "fourierpc.diffusion",
-)
 
 
 def _resolve_class(path: str) -> type:
@@ -31,14 +24,10 @@ def _resolve_class(path: str) -> type:
             return getattr(importlib.import_module(module), name)
         except (ImportError, AttributeError) as err:
             raise ImportError(f"cannot import class_path {path!r} from the checkpoint: {err}") from err
-    for module in _SHORT_NAME_MODULES:
-        try:
-            mod = importlib.import_module(module)
-        except ImportError:
-            continue
-        if hasattr(mod, path):
-            return getattr(mod, path)
-    raise ImportError(f"class_path {path!r} is not a dotted path and not found in {_SHORT_NAME_MODULES}")
+    found = find_short_name(path)
+    if found is None:
+        raise ImportError(f"class_path {path!r} is not a dotted path and not found in {COMPONENT_MODULES}")
+    return found
 
 
 def instantiate(spec: Any) -> Any:
