@@ -230,6 +230,7 @@ class TfBuffer:
         self.tolerance = float(tolerance)
         self.static: dict[str, tuple[str, np.ndarray]] = {}
         self.dynamic: dict[str, tuple[str, list[float], list[np.ndarray]]] = {}
+        self._sorted: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def add(self, msg: Any, static: bool) -> None:
         """Add every transform of a ``tf2_msgs/TFMessage``."""
@@ -240,6 +241,7 @@ class TfBuffer:
             if static:
                 self.static[child] = (parent, _pose(vec[:3], vec[3:]))
             else:
+                self._sorted.pop(child, None)
                 entry = self.dynamic.setdefault(child, (parent, [], []))
                 entry[1].append(tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9)
                 entry[2].append(vec)
@@ -271,23 +273,23 @@ class TfBuffer:
     def _edge(self, child: str, t: float) -> np.ndarray | None:
         if child in self.static:
             return self.static[child][1]
-        _, times, vecs = self.dynamic[child]
-        ts = np.asarray(times)
-        order = np.argsort(ts)
-        ts = ts[order]
+        if child not in self._sorted:  # sorted once, on the first lookup of the edge
+            _, times, vecs = self.dynamic[child]
+            order = np.argsort(np.asarray(times))
+            self._sorted[child] = (np.asarray(times)[order], np.stack(vecs)[order])
+        ts, vs = self._sorted[child]
         i = int(np.searchsorted(ts, t))
         if 0 < i < len(ts):
-            a, b = order[i - 1], order[i]
             if min(t - ts[i - 1], ts[i] - t) > self.tolerance and ts[i] - ts[i - 1] > 2 * self.tolerance:
                 return None
             w = (t - ts[i - 1]) / max(ts[i] - ts[i - 1], 1e-12)
-            va, vb = vecs[a], vecs[b]
+            va, vb = vs[i - 1], vs[i]
             qb = vb[3:] if np.dot(va[3:], vb[3:]) >= 0 else -vb[3:]
             return _pose((1 - w) * va[:3] + w * vb[:3], (1 - w) * va[3:] + w * qb)
-        j = order[0] if i == 0 else order[-1]
-        if abs(times[j] - t) > self.tolerance:
+        j = 0 if i == 0 else len(ts) - 1
+        if abs(ts[j] - t) > self.tolerance:
             return None
-        return _pose(vecs[j][:3], vecs[j][3:])
+        return _pose(vs[j][:3], vs[j][3:])
 
     def lookup(self, frame: str, world: str, t: float) -> np.ndarray | None:
         """World-from-``frame`` ``(4, 4)`` at time ``t`` (``None`` when a moving link has no sample near ``t``)."""
