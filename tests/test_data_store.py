@@ -249,3 +249,28 @@ def test_a_cache_of_the_old_format_is_rebuilt_with_a_message(tmp_path: Path, cap
     assert np.allclose(EpisodeCache(root).frame(0, 0)["points"], 5.0)
     dm.prepare_data()  # valid now: not rebuilt again
     assert _Source.built == 2
+
+
+@pytest.mark.parametrize("images", [False, True])
+def test_held_episodes_read_the_same_as_disk_within_the_budget(tmp_path: Path, images: bool) -> None:
+    import pickle
+
+    rng = np.random.default_rng(3)
+    eps = [make_episode(rng, t=5, images=images) for _ in range(4)]
+    write(tmp_path / "c", eps)
+    disk = EpisodeCache(tmp_path / "c")
+    one_episode_mb = max(sum(disk.num_points(i)) for i in range(4)) * 12 / 1e6 + 1e-4
+    held = EpisodeCache(tmp_path / "c", memory_mb=2.5 * one_episode_mb)  # room for two episodes
+    for _ in range(2):  # the second pass reads what the first one held
+        for i in range(4):
+            for t in range(5):
+                a, b = disk.frame(i, t), held.frame(i, t)
+                for key in ("points", "proprio", "target", "rgb", "point_maps"):
+                    if a[key] is None:
+                        assert b[key] is None
+                    else:
+                        np.testing.assert_array_equal(a[key], b[key])
+    assert 0 in held._held and len(held._held) < 4 and held._held_bytes <= held.memory_mb * 1e6 + 1
+    clone = pickle.loads(pickle.dumps(held))  # a spawned DataLoader worker starts empty
+    assert clone._held == {} and clone.memory_mb == held.memory_mb
+    np.testing.assert_array_equal(clone.frame(3, 4)["points"], disk.frame(3, 4)["points"])

@@ -277,7 +277,15 @@ class BaseDataModule(pl.LightningDataModule):
         max_points: Random subsample size for larger clouds.
         pin_memory: ``DataLoader`` pinned memory.
         persistent_workers: Keep workers alive between epochs (ignored with ``num_workers=0``).
+
+    Attributes:
+        cache_memory_mb: Per-process budget (MB) of decoded episodes the cache reader keeps after first
+            reading them (see [`EpisodeCache`][fourierpc.data.store.EpisodeCache]); 512 by default, which
+            holds the whole built-in precision task (about 220 MB), so only the first epoch decompresses.
+            Set it on the instance (or subclass) before ``setup``; 0 reads every frame from disk.
     """
+
+    cache_memory_mb: float = 512.0
 
     def __init__(
         self,
@@ -419,7 +427,7 @@ class BaseDataModule(pl.LightningDataModule):
         if self.cache is not None:
             return
         try:
-            cache = EpisodeCache(self.cache_dir)
+            cache = EpisodeCache(self.cache_dir, memory_mb=self.cache_memory_mb)
         except CorruptCacheError as err:
             raise CorruptCacheError(f"{err} (call prepare_data() to build it)") from err
         for name, value in self._dims.items():

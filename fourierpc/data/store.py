@@ -361,21 +361,30 @@ class EpisodeCache:
     Only the manifest is read on construction; the HDF5 file is opened on first frame access, once per
     process (a ``DataLoader`` worker opens its own handle).
 
+    With ``memory_mb > 0`` each process keeps the decoded points (and proprioception, targets) of every
+    episode it has read, up to that many megabytes, so later epochs read memory instead of decompressing
+    HDF5 chunks (images and point maps are always read from disk). Episodes past the budget are read from
+    disk every time.
+
     Args:
         path: The cache folder.
+        memory_mb: Per-process budget of held episodes in MB (0: read every frame from disk).
 
     Raises:
         CorruptCacheError: If the folder is not a complete cache (no manifest, unreadable manifest, wrong
             format tag, or a data file whose size differs from the manifest).
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], memory_mb: float = 0.0) -> None:
         self.path = Path(path)
         self._manifest = _read_manifest(self.path)
         self._episodes: list[dict[str, Any]] = self._manifest["episodes"]
         self._handle: h5py.File | None = None
         self._pid: int | None = None
         self._lock = threading.Lock()
+        self.memory_mb = float(memory_mb)
+        self._held: dict[int, dict[str, np.ndarray]] = {}
+        self._held_bytes = 0
 
     # -- state for pickling into DataLoader workers (the handle never travels) --
     def __getstate__(self) -> dict[str, Any]:
@@ -383,6 +392,7 @@ class EpisodeCache:
         state["_handle"] = None
         state["_pid"] = None
         state["_lock"] = None
+        state["_held"], state["_held_bytes"] = {}, 0  # each process holds what it reads itself
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -555,6 +565,17 @@ class EpisodeCache:
         length = int(self._record(i)["length"])
         if not 0 <= t < length:
             raise IndexError(f"frame {t} out of range: episode {i} of {self.path} has {length} frames")
+        held = self._hold(i) if self.memory_mb > 0 else None
+        if held is not None:
+            g = self._group(i) if ("rgb" in held or "point_maps" in held) else None
+            off = held["offsets"]
+            out = {"points": _dequantize(held["points"][off[t] : off[t + 1]])}
+            for name in ("proprio", "target"):
+                out[name] = held[name][t] if name in held else None
+            with self._lock, self._reading(i, t):
+                out["rgb"] = g["rgb"][t] if g is not None and "rgb" in g else None
+                out["point_maps"] = _dequantize(g["point_maps"][t]) if g is not None and "point_maps" in g else None
+            return out
         g = self._group(i)
         with self._lock, self._reading(i, t):
             offsets = g["offsets"][t : t + 2]
@@ -564,6 +585,26 @@ class EpisodeCache:
             out["rgb"] = g["rgb"][t] if "rgb" in g else None
             out["point_maps"] = _dequantize(g["point_maps"][t]) if "point_maps" in g else None
         return out
+
+    def _hold(self, i: int) -> dict[str, np.ndarray] | None:
+        """Episode ``i``'s decoded points, offsets, proprio and target, read once (``None`` past the budget)."""
+        if i in self._held:
+            return self._held[i]
+        g = self._group(i)
+        with self._lock, self._reading(i):
+            size = int(g["points"].shape[0]) * 12 + int(g["offsets"].shape[0]) * 8
+            if self._held_bytes + size > self.memory_mb * 1e6:
+                return None
+            held = {"points": g["points"][()], "offsets": g["offsets"][()].astype(np.int64)}
+            for name in ("proprio", "target"):
+                if name in g:
+                    held[name] = g[name][()].astype(np.float32)
+            for name in ("rgb", "point_maps"):
+                if name in g:
+                    held[name] = np.empty(0)  # a marker: read these per frame from disk
+        self._held[i] = held
+        self._held_bytes += sum(v.nbytes for v in held.values())
+        return held
 
     def actions(self, i: int) -> np.ndarray:
         """All actions ``(T, A)`` float32 of episode ``i``."""
