@@ -64,6 +64,13 @@ def main() -> int:
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--set", action="append", default=[], help="CLI override KEY=VALUE (repeatable)")
+    parser.add_argument(
+        "--cache-memory-mb",
+        type=float,
+        default=None,
+        help="BaseDataModule.cache_memory_mb for this run (default: the class default); held episodes are "
+        "read once before timing, as after the first epoch",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -75,8 +82,13 @@ def main() -> int:
     cli_args += ["--data.init_args.num_workers=0", *(f"--{s}" for s in args.set)]
     cli = FourierCLI(cli_args, run=False)
     dm, module = cli.datamodule, cli.model
+    if args.cache_memory_mb is not None:
+        dm.cache_memory_mb = args.cache_memory_mb
     dm.prepare_data()
     dm.setup("fit")
+    if dm.cache.memory_mb > 0:
+        for i in dm.train_episodes:  # the state after the first epoch: every episode within budget is held
+            dm.cache.frame(i, 0)
     module.model.set_normalization(dm.normalization_stats())
     module.ema_model.load_state_dict(module.model.state_dict())
     opt_cfg = module.configure_optimizers()
@@ -125,7 +137,10 @@ def main() -> int:
             steps.append(time.perf_counter() - t0)
 
     step = statistics.median(steps)
-    print(f"config {args.config} {' '.join(args.set)}: batch {dm.batch_size}, torch threads {torch.get_num_threads()}")
+    print(
+        f"config {args.config} {' '.join(args.set)}: batch {dm.batch_size}, torch threads {torch.get_num_threads()}, "
+        f"cache memory {dm.cache.memory_mb:g} MB ({len(dm.cache._held)} episodes held)"
+    )
     print(f"median step {1000 * step:.1f} ms = {1 / step:.2f} steps/s over {len(steps)} steps")
     print(f"{'stage':40s} {'ms/step':>8s} {'share':>7s}")
     per_step = {k: sum(v) / len(steps) for k, v in times.items()}  # hooks fire several times per step
