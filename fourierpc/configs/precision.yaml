@@ -5,7 +5,7 @@
 seed_everything: 0
 trainer:
   max_epochs: -1
-  max_steps: 5000          # about 13 minutes with the demos and the final rollout on a free 2-core CPU (docs: learning.md)
+  max_steps: 5000          # make demo: 14 min 47 s on a free 2-core CPU, 70 s of it the demos (docs: learning.md)
   default_root_dir: runs/precision
   accelerator: auto
   devices: 1
