@@ -697,7 +697,7 @@ def convert_folder(src: str | os.PathLike[str], dst: str | os.PathLike[str], ove
 
     Args:
         src: Frame-folder root (one subfolder per episode) or one episode folder.
-        dst: Output folder for ``episode_XXXXXX.h5`` files (must not exist unless ``overwrite``).
+        dst: Output folder for ``episode_000000.h5``, ``episode_000001.h5``, ... (must not exist unless ``overwrite``).
         overwrite: Replace an existing ``dst``.
 
     Returns:
@@ -1159,8 +1159,11 @@ class RealRobotDataModule(BaseDataModule):
         from tqdm.auto import tqdm
 
         totals = {"nonfinite_depth": 0, "nonpositive_depth": 0, "skipped_frames": 0}
+        from fourierpc.data.imports import LazyEpisode
+
         episodes = self._open()
-        num = sum(e.num_frames for e in episodes)
+        # a bag is only read to be converted: counting its frames first would read every bag twice
+        num = None if any(isinstance(e, LazyEpisode) for e in episodes) else sum(e.num_frames for e in episodes)
         for e in episodes:
             e.close()
         with tqdm(total=num, desc="real-robot cache", unit="frame") as bar:

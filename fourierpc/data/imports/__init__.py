@@ -159,7 +159,7 @@ def convert(
     mapping: MappingLike = None,
     overwrite: bool = False,
 ) -> tuple[list[Path], ImportReport]:
-    """Convert a source to the recording format (``episode_XXXXXX.h5`` files), with a progress bar.
+    """Convert a source to the recording format (``episode_000000.h5``, ``episode_000001.h5``, ...), with a progress bar.
 
     The source is only read; the output is built in a temporary sibling folder and renamed when every
     episode converted, so a failure leaves no partial output.
