@@ -87,6 +87,7 @@ nav:
       - fourierpc.goals: api/goals.md
       - fourierpc.policy: api/policy.md
       - fourierpc.data: api/data.md
+      - fourierpc.integrations: api/integrations.md
       - fourierpc.sim: api/sim.md
       - fourierpc.callbacks: api/callbacks.md
       - fourierpc.analysis: api/analysis.md

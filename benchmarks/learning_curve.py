@@ -177,7 +177,7 @@ def probe(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from fourierpc.data.precision import PrecisionDataModule
+    from fourierpc.integrations.precision.datamodule import PrecisionDataModule
     from fourierpc.policy import load
 
     torch.set_num_threads(args.threads or torch.get_num_threads())

@@ -38,7 +38,7 @@ def run_one(encoder: str, ff: bool, seed: int, clearance: float, voxel: float, a
     """Train one policy and roll it out; returns the rollout document."""
     import lightning as L
 
-    from fourierpc.cli import FourierCLI
+    from fourierpc.cli.main import FourierCLI
     from fourierpc.sim.evaluate import evaluate
 
     config = CONFIGS[encoder] + ("" if ff else "_noff") + ".yaml"

@@ -76,7 +76,7 @@ def main() -> int:
         torch.set_num_threads(args.threads)
 
     import fourierpc.encoders.point_patch as pp
-    from fourierpc.cli import FourierCLI, resolve_config
+    from fourierpc.cli.main import FourierCLI, resolve_config
 
     cli_args = ["--config", resolve_config(args.config), "--trainer.logger=false", "--trainer.callbacks=null"]
     cli_args += ["--data.init_args.num_workers=0", *(f"--{s}" for s in args.set)]

@@ -176,7 +176,7 @@ def state_bytes(module: DiffusionPolicy, opt: torch.optim.Optimizer) -> int:
 
 def precision_frames(num: int, image: int, seed: int = 0) -> list[dict[str, Tensor]]:
     """Real observations of the precision task: cloud, point maps ``[V, 3, H, W]`` and depth-shaded RGB."""
-    from fourierpc.sim.precision import PrecisionEnv
+    from fourierpc.integrations.precision import PrecisionEnv
 
     env = PrecisionEnv(image_size=image)
     k = torch.as_tensor(env.intrinsics, dtype=torch.float32)
@@ -483,9 +483,9 @@ def _fresh_cache_dir() -> str:
 
 def pipeline_section(args: argparse.Namespace, setting: Setting, device: torch.device, out: dict) -> list[str]:
     """Data-wait share of real training steps with the default loader, plus producer / consumer rates."""
-    from fourierpc.data.base import collate_samples
-    from fourierpc.data.precision import PrecisionDataModule
-    from fourierpc.sim.precision import PrecisionEnv, make_preprocessor, torch_threads
+    from fourierpc.data.dataset import collate_samples
+    from fourierpc.integrations.precision import PrecisionEnv, make_preprocessor, torch_threads
+    from fourierpc.integrations.precision.datamodule import PrecisionDataModule
 
     dm = PrecisionDataModule(num_demos=6, cache_dir=_fresh_cache_dir(), progress=False,
                              batch_size=setting.pipeline_batch)  # fmt: skip

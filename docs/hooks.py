@@ -28,7 +28,7 @@ def _help(args: str) -> str:
 
 
 def _configs() -> str:
-    from fourierpc.cli import config_dir, list_configs
+    from fourierpc.cli.main import config_dir, list_configs
 
     parts = []
     for name, desc in list_configs().items():

@@ -1,6 +1,6 @@
 """Entry point for ``python -m fourierpc``."""
 
-from fourierpc.cli import main
+from fourierpc.cli.main import main
 
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,10 +1,12 @@
-"""Where short class names (``class_path: PointPatch``) are looked up: one list for the CLI and the loader."""
+"""Class names: where short ``class_path`` values are looked up (CLI and loader), and method labels from them."""
 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
+from typing import Any
 
-__all__ = ["COMPONENT_MODULES", "find_short_name"]
+__all__ = ["COMPONENT_MODULES", "find_short_name", "method_label"]
 
 COMPONENT_MODULES = (
     "fourierpc.features",
@@ -13,6 +15,7 @@ COMPONENT_MODULES = (
     "fourierpc.goals",
     "fourierpc.diffusion",
     "fourierpc.policy",
+    "fourierpc.integrations",
     "fourierpc.data",
     "fourierpc.sim",
     "fourierpc.callbacks",
@@ -38,3 +41,54 @@ def find_short_name(name: str) -> type | None:
         if isinstance(value, type):
             return value
     return None
+
+
+_FEATURE_SUFFIX = {"FourierFeatures": "+FF", "GaussianFourierFeatures": "+RFF"}
+
+
+def _class_names(spec: Any) -> list[str]:
+    """Class names named in a (nested) ``class_path`` spec or contained in a module, outermost first."""
+    names: list[str] = []
+    if isinstance(spec, Mapping):
+        if isinstance(spec.get("class_path"), str):
+            names.append(spec["class_path"].rsplit(".", 1)[-1].rsplit(":", 1)[-1])
+        for value in spec.values():
+            names += _class_names(value)
+    elif isinstance(spec, list | tuple):
+        for value in spec:
+            names += _class_names(value)
+    elif hasattr(spec, "modules") and callable(spec.modules):
+        names += [type(m).__name__ for m in spec.modules()]
+    return names
+
+
+def method_label(encoder: Any) -> str | None:
+    """A method label from an encoder spec: encoder class (without ``Encoder``) plus ``+FF`` / ``+RFF``.
+
+    Args:
+        encoder: The ``encoder`` hyper-parameter of a checkpoint: a ``class_path`` dict (as the CLI writes
+            it) or an ``nn.Module``.
+
+    Returns:
+        E.g. ``"PointPatch+FF"`` or ``"DP3"``; ``None`` when no class name is found.
+
+    Example:
+        >>> method_label({"class_path": "fourierpc.encoders.PointPatch",
+        ...               "init_args": {"point_features": {"class_path": "fourierpc.features.FourierFeatures"}}})
+        'PointPatch+FF'
+    """
+    names = _class_names(encoder)
+    if not names:
+        return None
+    head = names[0]
+    if head == "ConcatEncoders":
+        if isinstance(encoder, Mapping):
+            parts = (encoder.get("init_args") or {}).get("encoders") or []
+        else:
+            parts = list(getattr(encoder, "encoders", []))
+        inner = [_class_names(part)[0] for part in parts if _class_names(part)]
+        head = "+".join(dict.fromkeys(n.removesuffix("Encoder") for n in inner)) or head
+    else:
+        head = head.removesuffix("Encoder") or head
+    suffix = next((s for n, s in _FEATURE_SUFFIX.items() if n in names), "")
+    return head + suffix

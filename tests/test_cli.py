@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fourierpc.cli import COMMANDS, LIGHTNING_VERBS, FourierCLI, config_dir, list_configs, main, resolve_config
+from fourierpc.cli.main import COMMANDS, LIGHTNING_VERBS, FourierCLI, config_dir, list_configs, main, resolve_config
 
 SHIPPED = [name for name in list_configs() if not name.startswith("encoders/")]
 
@@ -91,7 +91,7 @@ def test_every_shipped_yaml_is_valid_yaml():
 
 
 def test_extends_chain_puts_bases_first(tmp_path):
-    from fourierpc.cli import config_chain
+    from fourierpc.cli.main import config_chain
 
     chain = [Path(p).name for p in config_chain("precision_dp3_noff.yaml")]
     assert chain == ["precision.yaml", "precision_dp3.yaml", "precision_dp3_noff.yaml"]

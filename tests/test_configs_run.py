@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from fourierpc.cli import list_configs, main
+from fourierpc.cli.main import list_configs, main
 
 TINY_MODEL = ["--model.init_args.embed_dim=32", "--model.init_args.num_blocks=1", "--model.init_args.num_heads=2"]
 TINY_TRAINER = ["--trainer.fast_dev_run=1", "--trainer.accelerator=cpu", "--trainer.callbacks=null"]
@@ -76,7 +76,7 @@ def test_maniskill_configs_train_one_batch(config, tmp_path, monkeypatch):
 def test_robocasa_configs_train_one_batch(config, tmp_path, monkeypatch):
     from test_data_robocasa import write_task_demos
 
-    from fourierpc.sim.robosuite import ROBOCASA_TASKS
+    from fourierpc.integrations.robosuite import ROBOCASA_TASKS
 
     write_task_demos(tmp_path / "demos", ROBOCASA_TASKS)  # tiny files with depth, where `tasks` looks
     monkeypatch.chdir(tmp_path)
@@ -140,7 +140,7 @@ def _task_of(spec) -> str:
 def test_every_shipped_config_evaluates_the_tasks_it_trains_on(config, tmp_path, monkeypatch):
     """The set of tasks a config's rollouts evaluate equals the set its data trains on (issue: paper runs)."""
     from fourierpc.callbacks import RolloutCallback
-    from fourierpc.cli import FourierCLI
+    from fourierpc.cli.main import FourierCLI
 
     monkeypatch.chdir(tmp_path)
     args = ["--config", config, "--model.init_args.goal_encoder=LearnedGoalEmbedding"]
@@ -155,7 +155,7 @@ def test_every_shipped_config_evaluates_the_tasks_it_trains_on(config, tmp_path,
     elif config.startswith("robocasa"):
         from test_data_robocasa import write_task_demos
 
-        from fourierpc.sim.robosuite import ROBOCASA_TASKS
+        from fourierpc.integrations.robosuite import ROBOCASA_TASKS
 
         write_task_demos(tmp_path / "data" / "robocasa", ROBOCASA_TASKS)
     cli = FourierCLI(args, run=False)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from test_data_real import make_folder
 
-from fourierpc.cli import COMMANDS, main
+from fourierpc.cli.main import COMMANDS, main
 from fourierpc.data import Episode, EpisodeCache, EpisodeWriter
 
 

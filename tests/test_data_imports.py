@@ -17,8 +17,7 @@ import pytest
 import yaml
 from test_data_real import H, W, intrinsics, look_down, no_downsampling, tree_hash
 
-from fourierpc.data.imports import MappingError, convert, detect_format, read_source, scan
-from fourierpc.data.real import (
+from fourierpc.integrations.real import (
     H5Episode,
     RealRobotDataModule,
     RecordingError,
@@ -26,6 +25,7 @@ from fourierpc.data.real import (
     open_recording,
     preprocess_frame,
 )
+from fourierpc.integrations.real.imports import MappingError, convert, detect_format, read_source, scan
 
 FRAMES = 12  # depth at 10 Hz: t = 1.0, 1.1, ..., 2.1 s
 T0 = 1.0
@@ -52,7 +52,7 @@ def tiny_fit(tmp_path: Path, *data_args: str) -> None:
     """One-batch ``fourierpc fit`` with the shipped ``real.yaml`` (tiny sizes, no crop box) on a source."""
     from test_configs_run import TINY_MODEL, TINY_TRAINER
 
-    from fourierpc.cli import main
+    from fourierpc.cli.main import main
 
     common = ["batch_size=2", "num_workers=0", "crop_min=null", "crop_max=null", "horizon=4"]
     args = [
@@ -407,7 +407,7 @@ def test_mapping_errors_name_file_and_key(tmp_path: Path) -> None:
 
 
 def test_data_check_reports_dropped_frames(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from fourierpc.data.cli import data_main
+    from fourierpc.cli.data import data_main
 
     bag = tmp_path / "demo"
     write_bag(bag, ros1=False)
@@ -465,7 +465,7 @@ def test_dp3_store_converts_exactly(tmp_path: Path, zarr_format: int) -> None:
 def test_dp3_store_trains_directly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from test_configs_run import ENCODER
 
-    from fourierpc.cli import resolve_config
+    from fourierpc.cli.main import resolve_config
 
     store = tmp_path / "pour.zarr"
     w = write_dp3(store, 2, lengths=(6, 6), channels=3)

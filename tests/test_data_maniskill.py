@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from fourierpc.data.maniskill import ManiSkillDataModule
 from fourierpc.geometry import PointCloudPreprocessor
-from fourierpc.sim.maniskill import depth_frame, maniskill_preprocessor, pointcloud_frame
+from fourierpc.integrations.maniskill import ManiSkillDataModule, depth_frame, maniskill_preprocessor, pointcloud_frame
 
 
 def _camera() -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +77,7 @@ def _write_replay(path, num_eps: int = 2, t_len: int = 5, env_id: str = "PushCub
 
 def write_task_replays(root, tasks=None, num_eps: int = 2) -> list[str]:
     """Tiny replays where ``fourierpc demos maniskill --out root`` puts each task's (``demo_path``)."""
-    from fourierpc.sim.maniskill import PAPER_TASKS, demo_path
+    from fourierpc.integrations.maniskill import PAPER_TASKS, demo_path
 
     tasks = list(tasks or PAPER_TASKS)
     for env_id in tasks:
@@ -131,7 +130,7 @@ def test_datamodule_reports_bad_files(tmp_path) -> None:
 
 
 def test_shipped_config_parses_with_paper_settings(tmp_path) -> None:
-    from fourierpc.cli import FourierCLI
+    from fourierpc.cli.main import FourierCLI
 
     tasks = write_task_replays(tmp_path / "demos", num_eps=1)
     args = [
@@ -173,7 +172,8 @@ def test_tasks_drive_paths_and_eval_envs_and_proprio_can_be_off(tmp_path) -> Non
 
 
 def test_demo_paths_and_multi_task_demo_arguments(tmp_path, capsys) -> None:
-    from fourierpc.sim.maniskill import PAPER_TASKS, demo_path, maniskill_demos_main
+    from fourierpc.cli.demos import maniskill_demos_main
+    from fourierpc.integrations.maniskill import PAPER_TASKS, demo_path
 
     assert PAPER_TASKS == ("PullCube-v1", "PushCube-v1", "PokeCube-v1", "RollBall-v1")
     assert demo_path(tmp_path, "PushCube-v1") == (

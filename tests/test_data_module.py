@@ -19,7 +19,7 @@ from fourierpc.data import (
     EpisodeWriter,
     split_episodes,
 )
-from fourierpc.data.store import POINT_SCALE
+from fourierpc.data.episode import POINT_SCALE
 from fourierpc.types import Observation
 
 

@@ -11,7 +11,8 @@ import torch
 from PIL import Image
 
 from fourierpc.data import EpisodeCache
-from fourierpc.data.real import (
+from fourierpc.geometry import EmptyCloudError, PointCloudPreprocessor
+from fourierpc.integrations.real import (
     FolderEpisode,
     H5Episode,
     RealRobotDataModule,
@@ -21,7 +22,6 @@ from fourierpc.data.real import (
     open_recording,
     preprocess_frame,
 )
-from fourierpc.geometry import EmptyCloudError, PointCloudPreprocessor
 
 H, W = 12, 16
 CAMS = ("left", "wrist")
@@ -347,7 +347,7 @@ def test_generator_makes_random_stage_deterministic(tmp_path: Path) -> None:
 def test_shipped_real_config_parses_with_paper_settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     monkeypatch.chdir(tmp_path)
-    from fourierpc.cli import FourierCLI, resolve_config
+    from fourierpc.cli.main import FourierCLI, resolve_config
 
     rec = make_folder(tmp_path / "rec", episodes=2, frames=3)
     cli = FourierCLI(

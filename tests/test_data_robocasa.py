@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from fourierpc.data.robocasa import RoboCasaDataModule, demo_names, has_depth
+from fourierpc.integrations.robosuite import RoboCasaDataModule, demo_names, has_depth
 
 CAMS = ("robot0_agentview_left", "robot0_agentview_right", "robot0_eye_in_hand")
 
@@ -86,8 +86,8 @@ def write_task_demos(root, tasks) -> list[str]:
 
 
 def test_shipped_config_parses_with_paper_settings(tmp_path) -> None:
-    from fourierpc.cli import FourierCLI
-    from fourierpc.sim.robosuite import ROBOCASA_TASKS
+    from fourierpc.cli.main import FourierCLI
+    from fourierpc.integrations.robosuite import ROBOCASA_TASKS
 
     write_task_demos(tmp_path / "demos", ROBOCASA_TASKS)
     args = ["--config", "robocasa.yaml", f"--data.init_args.root={tmp_path / 'demos'}",
@@ -107,7 +107,7 @@ def test_shipped_config_parses_with_paper_settings(tmp_path) -> None:
 
 
 def test_paper_goal_texts_and_dynamic_goals(tmp_path) -> None:
-    from fourierpc.sim.robosuite import ROBOCASA_GOALS, robocasa_goal
+    from fourierpc.integrations.robosuite import ROBOCASA_GOALS, robocasa_goal
 
     assert robocasa_goal("CloseDrawer", "close the left drawer") == "Close a drawer."
     assert robocasa_goal("TurnOnStove", "turn on the front left burner") == "turn on the front left burner"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fourierpc.data import CorruptCacheError, Episode, EpisodeCache, EpisodeWriter
-from fourierpc.data.store import POINT_SCALE
+from fourierpc.data.episode import POINT_SCALE
 
 
 def make_episode(rng: np.random.Generator, t: int = 5, a: int = 3, p: int = 2, images: bool = True, goal: str = "g"):

@@ -31,8 +31,8 @@ from torch.utils.data import DataLoader, Dataset
 
 from fourierpc import Observation
 from fourierpc.data import BaseDataModule
-from fourierpc.data.base import collate_samples
-from fourierpc.data.store import Episode, EpisodeWriter
+from fourierpc.data.dataset import collate_samples
+from fourierpc.data.episode import Episode, EpisodeWriter
 from fourierpc.sim.results import read_results
 
 TESTS = Path(__file__).resolve().parent

@@ -12,7 +12,7 @@ import pytest
 import torch
 import yaml
 
-from fourierpc.cli import main
+from fourierpc.cli.main import main
 
 pytestmark = pytest.mark.slow
 

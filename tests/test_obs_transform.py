@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from fourierpc.cli.rollout import _jitter
 from fourierpc.sim.evaluate import evaluate
-from fourierpc.sim.rollout_cli import _jitter
 from fourierpc.transforms import GaussianJitter
 
 

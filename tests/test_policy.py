@@ -228,7 +228,7 @@ def _config(tmp_path, **model_kw) -> str:  # noqa: ANN001, ANN003
 
 
 def test_cli_checkpoint_loads_without_lightning_and_reproduces_actions(tmp_path) -> None:  # noqa: ANN001
-    from fourierpc.cli import FourierCLI
+    from fourierpc.cli.main import FourierCLI
 
     cli = FourierCLI(["--config", _config(tmp_path)], run=False, datamodule_class=TinyDataModule)
     model, dm = cli.model, cli.datamodule

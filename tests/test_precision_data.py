@@ -8,11 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from fourierpc.cli import main
+from fourierpc.cli.main import main
 from fourierpc.data import EpisodeCache
-from fourierpc.data.precision import EVAL_SEED_LIMIT, PrecisionDataModule, default_cache_root, demo_seeds
+from fourierpc.integrations.precision import goal_texts
+from fourierpc.integrations.precision.datamodule import (
+    EVAL_SEED_LIMIT,
+    PrecisionDataModule,
+    default_cache_root,
+    demo_seeds,
+)
 from fourierpc.sim import make_env
-from fourierpc.sim.precision import goal_texts
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +125,7 @@ def test_demos_cli(tmp_path, capsys) -> None:
 
 
 def test_datamodule_defaults_match_the_env_defaults() -> None:
-    from fourierpc.sim.precision import PrecisionConfig, PrecisionEnv
+    from fourierpc.integrations.precision import PrecisionConfig, PrecisionEnv
 
     dm = PrecisionDataModule(cache_dir="unused")
     assert dm.env_config == PrecisionConfig()

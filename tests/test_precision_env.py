@@ -9,8 +9,7 @@ import pytest
 import torch
 
 from fourierpc.geometry import PointCloudPreprocessor
-from fourierpc.sim import Env, list_envs, make_env, register_env
-from fourierpc.sim.precision import (
+from fourierpc.integrations.precision import (
     Boxes,
     PegState,
     PrecisionConfig,
@@ -27,6 +26,7 @@ from fourierpc.sim.precision import (
     slot_containing,
     step_peg,
 )
+from fourierpc.sim import Env, list_envs, make_env, register_env
 
 
 @pytest.fixture(scope="module")
@@ -354,8 +354,8 @@ def test_protocol_and_registry() -> None:
     assert "precision" in list_envs()
     env = make_env("precision", clearance=0.003, seed=1)
     assert isinstance(env, Env) and env.config.clearance == 0.003
-    assert isinstance(make_env("fourierpc.sim.precision.PrecisionEnv"), PrecisionEnv)
-    assert isinstance(make_env("fourierpc.sim.precision:PrecisionEnv"), PrecisionEnv)
+    assert isinstance(make_env("fourierpc.integrations.precision.PrecisionEnv"), PrecisionEnv)
+    assert isinstance(make_env("fourierpc.integrations.precision:PrecisionEnv"), PrecisionEnv)
     assert (env.action_dim, env.proprio_dim, env.max_episode_steps) == (4, 5, 80)
     with pytest.raises(KeyError, match="unknown env 'nope'"):
         make_env("nope")

@@ -11,8 +11,8 @@ import torch
 from fourierpc.analysis.report import build_report, load_rollout, write_report
 from fourierpc.analysis.tolerance import collect_metric, distance_metric, tolerance_curves
 from fourierpc.encoders import NoObservation
+from fourierpc.integrations.precision import PegState, PrecisionEnv
 from fourierpc.sim.evaluate import evaluate
-from fourierpc.sim.precision import PegState, PrecisionEnv
 from fourierpc.sim.results import EpisodeRecord, EvalResult, format_summary_table, read_results, write_results
 from fourierpc.types import Observation
 
@@ -119,7 +119,7 @@ def test_no_observation_encoder_ignores_the_cloud() -> None:
 
 
 def test_oracle_env_and_data_observe_the_goal_slot(tmp_path) -> None:
-    from fourierpc.data.precision import PrecisionDataModule
+    from fourierpc.integrations.precision.datamodule import PrecisionDataModule
 
     dm = PrecisionDataModule(num_demos=3, cache_dir=str(tmp_path / "c"), progress=False, observe_target=True,
                              num_workers=0, batch_size=4)  # fmt: skip

@@ -7,7 +7,6 @@ import torch
 from torch import nn
 
 from fourierpc import Observation
-from fourierpc.analysis.cli import iter_samples, load_datamodule
 from fourierpc.analysis.report import (
     baseline_of,
     build_report,
@@ -17,7 +16,8 @@ from fourierpc.analysis.report import (
     training_seed,
 )
 from fourierpc.analysis.stats import bootstrap
-from fourierpc.cli import main
+from fourierpc.cli.analysis import iter_samples, load_datamodule
+from fourierpc.cli.main import main
 
 
 def _write_rollout(path, method, checkpoint, outcomes, task="precision", train_seed=None, errors=()):
@@ -226,7 +226,7 @@ def test_load_datamodule_and_iter_samples(tmp_path):
 
 
 def test_spectrum_cli_compare(tmp_path, monkeypatch, capsys):
-    import fourierpc.analysis.cli as acli
+    import fourierpc.cli.analysis as acli
 
     cfg = tmp_path / "data.yaml"
     cfg.write_text("data:\n  class_path: test_report.TinyLDM\n")

@@ -197,8 +197,8 @@ def test_real_diffusion_policy_on_precision_env(tmp_path) -> None:
     from _tiny import GOALS, TinyDataModule, TinyEncoder
 
     from fourierpc.goals import LearnedGoalEmbedding
+    from fourierpc.integrations.precision import PrecisionEnv
     from fourierpc.policy import DiffusionPolicy
-    from fourierpc.sim.precision import PrecisionEnv
 
     goals = [*GOALS, *PrecisionEnv().goals]
     model = DiffusionPolicy(

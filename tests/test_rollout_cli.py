@@ -9,10 +9,10 @@ import pytest
 import torch
 from torch import nn
 
-from fourierpc.cli import main
+from fourierpc.cli.main import main
+from fourierpc.cli.rollout import default_output_path, method_label
 from fourierpc.policy import ConcatEncoders, Policy, instantiate
 from fourierpc.sim.results import read_results
-from fourierpc.sim.rollout_cli import default_output_path, method_label
 
 ENCODER = {
     "class_path": "fourierpc.encoders.DP3",
@@ -131,7 +131,7 @@ def test_method_label() -> None:
 
 @pytest.mark.slow
 def test_rollout_precision_env_with_workers(tmp_path) -> None:
-    from fourierpc.sim.precision import PrecisionEnv
+    from fourierpc.integrations.precision import PrecisionEnv
 
     goal = {
         "class_path": "fourierpc.goals.LearnedGoalEmbedding",

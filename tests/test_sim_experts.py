@@ -20,7 +20,8 @@ def test_rollball_expert_rolls_the_ball_into_the_goal() -> None:
     import gymnasium as gym
     import mani_skill.envs  # noqa: F401
 
-    from fourierpc.sim.experts import RollBallExpert, _np
+    from fourierpc.integrations.maniskill import RollBallExpert
+    from fourierpc.integrations.maniskill.experts import _np
 
     env = gym.make(
         "RollBall-v1",
@@ -52,8 +53,7 @@ def test_door_expert_opens_the_latched_door() -> None:
     require_robosuite()
     import robosuite
 
-    from fourierpc.sim.experts import DoorExpert
-    from fourierpc.sim.robosuite import seed_robosuite
+    from fourierpc.integrations.robosuite import DoorExpert, seed_robosuite
 
     env = robosuite.make(
         "Door",

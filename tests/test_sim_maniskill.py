@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.sim]
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
-    from fourierpc.sim.maniskill import maniskill_demos_main
+    from fourierpc.cli.demos import maniskill_demos_main
 
     out = tmp_path_factory.mktemp("maniskill")
     assert maniskill_demos_main(["--env", "PushCube-v1", "--num", "2", "--out", str(out)]) == 0
@@ -29,7 +29,7 @@ def demos(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def env():
-    from fourierpc.sim.maniskill import ManiSkillEnv
+    from fourierpc.integrations.maniskill import ManiSkillEnv
 
     e = ManiSkillEnv("PushCube-v1", max_episode_steps=100)
     yield e
@@ -71,7 +71,7 @@ def test_adapter_matches_datamodule_frame_and_replays_to_success(demos, env) -> 
 def test_depth_mode_unprojection_matches_maniskill_pointcloud(env) -> None:
     import gymnasium as gym
 
-    from fourierpc.sim.maniskill import depth_frame
+    from fourierpc.integrations.maniskill import depth_frame
 
     rgbd = gym.make("PushCube-v1", obs_mode="depth", sim_backend="physx_cpu", render_backend="cpu",
                     sensor_configs=dict(shader_pack="minimal"))  # fmt: skip
@@ -92,7 +92,7 @@ def test_depth_mode_unprojection_matches_maniskill_pointcloud(env) -> None:
 
 
 def test_scripted_pokecube_expert_succeeds(tmp_path) -> None:
-    from fourierpc.sim.experts import record_scripted_demos
+    from fourierpc.integrations.maniskill import record_scripted_demos
 
     stats = record_scripted_demos("PokeCube-v1", 2, tmp_path / "poke.h5", max_attempts=6)
     assert stats["successes"] == 2 and (tmp_path / "poke.json").is_file()

@@ -22,7 +22,7 @@ SIZE = 64
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
-    from fourierpc.sim.robosuite import robosuite_demos_main
+    from fourierpc.cli.demos import robosuite_demos_main
 
     out = tmp_path_factory.mktemp("robosuite")
     args = ["--env", "Lift", "--num", "2", "--out", str(out), "--camera-size", str(SIZE)]
@@ -46,7 +46,7 @@ def test_robomimic_layout(demos) -> None:
 def test_cache_and_depth_against_independent_unprojection(demos) -> None:
     from fourierpc.data import EpisodeCache
     from fourierpc.geometry import PointCloudPreprocessor
-    from fourierpc.sim.robosuite import ROBOSUITE_CAMERAS
+    from fourierpc.integrations.robosuite import ROBOSUITE_CAMERAS
 
     cache = EpisodeCache(demos["cache"])
     assert cache.num_episodes == 2 and cache.action_dim == 7 and cache.proprio_dim == 9
@@ -72,7 +72,7 @@ def test_cache_and_depth_against_independent_unprojection(demos) -> None:
     )
     np.testing.assert_allclose(ours.numpy(), ref, atol=1e-4)
     # the cloud sees the cube where the simulator state puts it (the flip and extrinsics are right)
-    from fourierpc.sim.robosuite import make_robosuite
+    from fourierpc.integrations.robosuite import make_robosuite
 
     env = make_robosuite("Lift", cameras=False)
     env.reset()
@@ -88,8 +88,8 @@ def test_cache_and_depth_against_independent_unprojection(demos) -> None:
 
 
 def test_adapter_matches_converter_frame_and_runs(demos) -> None:
-    from fourierpc.data.robocasa import _restore
-    from fourierpc.sim.robosuite import RobosuiteEnv, render_depth
+    from fourierpc.integrations.robosuite import RobosuiteEnv, render_depth
+    from fourierpc.integrations.robosuite.datamodule import _restore
 
     env = RobosuiteEnv("Lift", camera_size=SIZE, max_episode_steps=5)
     try:
@@ -131,9 +131,8 @@ def test_scene_past_three_metres_round_trips_through_the_cache_without_proprio(d
     a world frame whose origin lies 2.5 m away (as a kitchen's corner would be): the extrinsics shift."""
     import shutil
 
-    from fourierpc.data.robocasa import RoboCasaDataModule
     from fourierpc.geometry import PointCloudPreprocessor
-    from fourierpc.sim.robosuite import ROBOSUITE_CAMERAS, robocasa_preprocessor
+    from fourierpc.integrations.robosuite import ROBOSUITE_CAMERAS, RoboCasaDataModule, robocasa_preprocessor
 
     shift = np.array([2.5, -1.5, 0.0])
     depth_dir = tmp_path / "depth"

@@ -8,22 +8,18 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from fourierpc import Observation
+from fourierpc.analysis.graph import bin_energy, graph_fourier_transform, knn_graph, knn_laplacian
 from fourierpc.analysis.spectrum import (
     Spectrum,
-    ToyPointNet,
-    bin_energy,
     fixed_noise,
-    graph_fourier_transform,
-    knn_graph,
-    knn_laplacian,
     policy_action_fn,
     policy_spectrum,
     read_spectra,
     saliency,
     saliency_spectrum,
-    sphere_sensitivity,
     write_spectra,
 )
+from fourierpc.analysis.sphere import ToyPointNet, sphere_sensitivity
 from fourierpc.features import FourierFeatures
 
 

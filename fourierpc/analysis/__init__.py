@@ -9,21 +9,18 @@
   episodes' final distances.
 """
 
+from fourierpc.analysis.graph import graph_fourier_transform, knn_graph, knn_laplacian
 from fourierpc.analysis.report import Report, build_report, load_rollout, write_report
 from fourierpc.analysis.spectrum import (
     Spectrum,
-    ToyPointNet,
-    graph_fourier_transform,
-    knn_graph,
-    knn_laplacian,
     policy_action_fn,
     policy_spectrum,
     saliency,
     saliency_spectrum,
     spectrum_figure,
-    sphere_sensitivity,
     write_spectra,
 )
+from fourierpc.analysis.sphere import ToyPointNet, sphere_sensitivity
 from fourierpc.analysis.stats import BootstrapResult, aggregate_bootstrap, bootstrap, bootstrap_iqm, significance
 from fourierpc.analysis.tolerance import collect_metric, tolerance_curves, tolerance_figure
 

@@ -2,31 +2,34 @@
 
 Pipeline:
 
-1. **Graph** ([`knn_graph`][fourierpc.analysis.spectrum.knn_graph]): a k-nearest-neighbour graph of the
+1. **Graph** ([`knn_graph`][fourierpc.analysis.graph.knn_graph]): a k-nearest-neighbour graph of the
    cloud (``k = 8``) with Zelnik-Manor self-tuning weights ``w_ij = exp(-d_ij^2 / (s_i s_j))``, where ``s_i``
    is the distance from point ``i`` to its ``K``-th nearest neighbour (``K = 7``), symmetrised by union (an
    edge wherever either point is among the other's ``k`` nearest).
-2. **Laplacian** ([`knn_laplacian`][fourierpc.analysis.spectrum.knn_laplacian]): the symmetric normalised
+2. **Laplacian** ([`knn_laplacian`][fourierpc.analysis.graph.knn_laplacian]): the symmetric normalised
    ``L = I - D^-1/2 W D^-1/2``, eigenvalues in ``[0, 2]``.
 3. **Saliency** ([`saliency`][fourierpc.analysis.spectrum.saliency]): the gradient of the predicted actions
    (summed over the chunk) with respect to every input point's coordinates, through the whole model
    including the point feature map.
 4. **Spectrum** ([`saliency_spectrum`][fourierpc.analysis.spectrum.saliency_spectrum]): each saliency
    channel projected on the Laplacian's eigenvectors
-   ([`graph_fourier_transform`][fourierpc.analysis.spectrum.graph_fourier_transform]); the energy
+   ([`graph_fourier_transform`][fourierpc.analysis.graph.graph_fourier_transform]); the energy
    (squared coefficients summed over the channels) is binned over ``[0, 2]`` per frame and averaged over
    frames.
 
 Clouds of up to ``max_points`` points (2048 by default) get a dense eigendecomposition in float64; larger
 clouds are first reduced to ``max_points`` points by farthest point sampling (the saliency is kept at the
 selected points), and the result's ``method`` says so.
+
+The graph and its transform are in [`fourierpc.analysis.graph`][fourierpc.analysis.graph]; the appendix's
+sphere experiment in [`fourierpc.analysis.sphere`][fourierpc.analysis.sphere].
 """
 
 from __future__ import annotations
 
 import inspect
 import json
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,193 +38,29 @@ import torch
 from torch import Tensor, nn
 
 from fourierpc.analysis._io import atomic_write
-from fourierpc.geometry import farthest_point_sample, knn
+from fourierpc.analysis.graph import _as_points, bin_energy, graph_fourier_transform, knn_laplacian
+from fourierpc.geometry import farthest_point_sample
 from fourierpc.types import Observation
 
 __all__ = [
-    "DENSE_LIMIT",
     "SCHEMA",
     "Spectrum",
-    "ToyPointNet",
-    "bin_energy",
     "fixed_noise",
-    "graph_fourier_transform",
-    "knn_graph",
-    "knn_laplacian",
+    "iter_samples",
     "policy_action_fn",
     "policy_spectrum",
     "read_spectra",
     "saliency",
     "saliency_spectrum",
-    "sample_unit_ball",
     "spectrum_figure",
-    "sphere_sensitivity",
     "write_spectra",
 ]
 
-DENSE_LIMIT = 4096
-"""Clouds larger than this get a sparse graph / Laplacian from ``knn_graph`` / ``knn_laplacian`` by default."""
-
-MAX_EIGEN_POINTS = 8192
-"""Largest Laplacian ``graph_fourier_transform`` decomposes (dense float64, ``N^2`` memory, ``N^3`` time)."""
 
 SCHEMA = "fourierpc.spectrum/1"
+
+
 """The ``schema`` value of spectrum JSON files."""
-
-
-# --------------------------------------------------------------------------------------------- graph
-def _as_points(points: Tensor, name: str = "points") -> Tensor:
-    if not isinstance(points, Tensor):
-        points = torch.as_tensor(points)
-    if points.ndim != 2 or points.shape[-1] != 3:
-        raise ValueError(f"{name} must have shape [N, 3], got {tuple(points.shape)}")
-    if points.shape[0] < 2:
-        raise ValueError(f"{name} needs at least 2 points to build a graph, got {points.shape[0]}")
-    if not torch.isfinite(points).all():
-        raise ValueError(f"{name} holds non-finite coordinates")
-    return points
-
-
-def _neighbours(points: Tensor, count: int) -> tuple[Tensor, Tensor]:
-    """``count`` nearest neighbours of every point (itself excluded), float64 distances sorted ascending."""
-    n = points.shape[0]
-    _, idx = knn(points[None].float(), points[None].float(), count + 1)  # chunked internally
-    idx = idx[0]  # [N, count + 1]
-    own = torch.arange(n, device=idx.device)[:, None]
-    # drop the point itself (it may not come first when points coincide); otherwise drop the farthest
-    order = torch.sort((idx == own).to(torch.int8), dim=1, stable=True).indices
-    idx = torch.gather(idx, 1, order)[:, :count]
-    p64 = points.double()
-    dist = (p64[idx] - p64[:, None]).norm(dim=-1)
-    dist, order = torch.sort(dist, dim=1, stable=True)
-    return dist, torch.gather(idx, 1, order)
-
-
-def knn_graph(points: Tensor, k: int = 8, scale_k: int = 7, sparse: bool | None = None) -> Tensor:
-    """Weighted kNN graph with Zelnik-Manor self-tuning scales, symmetrised by union.
-
-    ``w_ij = exp(-d_ij^2 / (s_i s_j))`` with ``s_i`` the distance from point ``i`` to its ``scale_k``-th
-    nearest neighbour; ``w_ij`` is set wherever ``j`` is among ``i``'s ``k`` nearest or ``i`` among ``j``'s.
-    Coinciding points get weight 1 (their scales are floored at ``1e-12`` m).
-
-    Args:
-        points: One cloud ``[N, 3]``.
-        k: Neighbours per point (capped at ``N - 1``).
-        scale_k: Neighbour rank that sets the local scale ``s_i`` (capped at ``N - 1``).
-        sparse: Return a sparse COO tensor; ``None`` chooses sparse when ``N > DENSE_LIMIT``.
-
-    Returns:
-        Symmetric float64 weight matrix ``[N, N]`` with a zero diagonal (dense, or sparse coalesced COO).
-    """
-    points = _as_points(points)
-    if k < 1 or scale_k < 1:
-        raise ValueError(f"knn_graph: k and scale_k must be >= 1, got k={k}, scale_k={scale_k}")
-    n = points.shape[0]
-    k, scale_k = min(k, n - 1), min(scale_k, n - 1)
-    dist, idx = _neighbours(points, max(k, scale_k))
-    scale = dist[:, scale_k - 1].clamp_min(1e-12)
-    d, j = dist[:, :k], idx[:, :k]
-    w = torch.exp(-(d**2) / (scale[:, None] * scale[j]))
-    i = torch.arange(n, device=points.device)[:, None].expand_as(j)
-    if sparse is None:
-        sparse = n > DENSE_LIMIT
-    if not sparse:
-        a = torch.zeros(n, n, dtype=torch.float64, device=points.device)
-        a[i.reshape(-1), j.reshape(-1)] = w.reshape(-1)
-        return torch.maximum(a, a.T)
-    rows = torch.cat([i.reshape(-1), j.reshape(-1)])
-    cols = torch.cat([j.reshape(-1), i.reshape(-1)])
-    vals = torch.cat([w.reshape(-1), w.reshape(-1)])
-    key, inverse = torch.unique(rows * n + cols, return_inverse=True)
-    uvals = torch.zeros(key.shape[0], dtype=torch.float64, device=points.device)
-    uvals = uvals.scatter_reduce(0, inverse, vals, reduce="amax", include_self=False)
-    return torch.sparse_coo_tensor(torch.stack([key // n, key % n]), uvals, (n, n), check_invariants=False).coalesce()
-
-
-def knn_laplacian(points: Tensor, k: int = 8, scale_k: int = 7, sparse: bool | None = None) -> Tensor:
-    """Symmetric normalised Laplacian ``L = I - D^-1/2 W D^-1/2`` of [`knn_graph`][fourierpc.analysis.spectrum.knn_graph].
-
-    Its eigenvalues lie in ``[0, 2]``; ``D^1/2 1`` spans the null space of each connected component.
-
-    Args:
-        points: One cloud ``[N, 3]``.
-        k: Neighbours per point.
-        scale_k: Neighbour rank of the Zelnik-Manor local scale.
-        sparse: Sparse COO output; ``None`` chooses sparse when ``N > DENSE_LIMIT``.
-
-    Returns:
-        Float64 ``[N, N]`` Laplacian, dense or sparse (``.to_dense()`` gives the dense form).
-
-    Example:
-        >>> lap = knn_laplacian(torch.rand(100, 3))
-        >>> bool(torch.allclose(lap, lap.T))
-        True
-    """
-    w = knn_graph(points, k=k, scale_k=scale_k, sparse=sparse)
-    n = w.shape[0]
-    if not w.is_sparse:
-        deg = w.sum(1)
-        dinv = torch.where(deg > 0, deg.clamp_min(1e-300).rsqrt(), torch.zeros_like(deg))
-        return torch.eye(n, dtype=w.dtype, device=w.device) - dinv[:, None] * w * dinv[None, :]
-    ind, val = w.indices(), w.values()
-    deg = torch.zeros(n, dtype=val.dtype, device=val.device).index_add_(0, ind[0], val)
-    dinv = torch.where(deg > 0, deg.clamp_min(1e-300).rsqrt(), torch.zeros_like(deg))
-    diag = torch.arange(n, device=val.device)
-    indices = torch.cat([ind, torch.stack([diag, diag])], 1)
-    values = torch.cat([-dinv[ind[0]] * val * dinv[ind[1]], torch.ones(n, dtype=val.dtype, device=val.device)])
-    return torch.sparse_coo_tensor(indices, values, (n, n), check_invariants=False).coalesce()
-
-
-def graph_fourier_transform(signal: Tensor, laplacian: Tensor) -> tuple[Tensor, Tensor]:
-    """Project a graph signal on the Laplacian's eigenvectors.
-
-    Args:
-        signal: Node signal ``[N, C]`` (or ``[N]``).
-        laplacian: Symmetric ``[N, N]`` Laplacian, dense or sparse (at most ``MAX_EIGEN_POINTS`` nodes).
-
-    Returns:
-        ``(eigenvalues [N], coefficients [N, C])`` in float64, eigenvalues ascending; coefficient row ``i``
-        belongs to eigenvalue ``i`` (``[N]`` coefficients for a ``[N]`` signal). By Parseval the squared
-        coefficients sum to the signal's squared norm.
-    """
-    if laplacian.ndim != 2 or laplacian.shape[0] != laplacian.shape[1]:
-        raise ValueError(f"graph_fourier_transform: laplacian must be square [N, N], got {tuple(laplacian.shape)}")
-    n = laplacian.shape[0]
-    if signal.shape[0] != n or signal.ndim not in (1, 2):
-        raise ValueError(
-            f"graph_fourier_transform: signal must be [N] or [N, C] with N={n} (the laplacian's size), "
-            f"got {tuple(signal.shape)}"
-        )
-    if n > MAX_EIGEN_POINTS:
-        raise ValueError(
-            f"graph_fourier_transform: {n} nodes exceed MAX_EIGEN_POINTS={MAX_EIGEN_POINTS} for a dense "
-            "eigendecomposition; subsample the cloud first (saliency_spectrum(max_points=...) does this)"
-        )
-    lap = laplacian.to_dense() if laplacian.is_sparse else laplacian
-    lap = lap.double()
-    lap = 0.5 * (lap + lap.T)
-    evals, evecs = torch.linalg.eigh(lap)
-    coeffs = evecs.T @ signal.to(device=lap.device, dtype=torch.float64)
-    return evals, coeffs
-
-
-def bin_energy(eigenvalues: Tensor, coefficients: Tensor, bins: int = 20, max_eigenvalue: float = 2.0) -> Tensor:
-    """Spectral energy per eigenvalue bin.
-
-    Args:
-        eigenvalues: ``[N]`` eigenvalues.
-        coefficients: ``[N]`` or ``[N, C]`` graph-Fourier coefficients (energy sums over ``C``).
-        bins: Number of equal bins over ``[0, max_eigenvalue]`` (values outside go to the end bins).
-        max_eigenvalue: Upper end of the binned range.
-
-    Returns:
-        ``[bins]`` float64 energies; they sum to the total energy.
-    """
-    energy = coefficients.double().square()
-    if energy.ndim == 2:
-        energy = energy.sum(1)
-    pos = (eigenvalues.double() / max_eigenvalue * bins).floor().long().clamp(0, bins - 1)
-    return torch.zeros(bins, dtype=torch.float64, device=energy.device).index_add_(0, pos, energy)
 
 
 # --------------------------------------------------------------------------------------------- spectra
@@ -478,134 +317,6 @@ def policy_spectrum(
     return saliency_spectrum(clouds, grads, label=label, **spectrum_kwargs)
 
 
-# --------------------------------------------------------------------------------------------- sphere toy
-class ToyPointNet(nn.Module):
-    """The appendix's untrained PointNet: three-layer point MLP, global attention pooling, two-layer head.
-
-    Args:
-        point_features: Feature map applied to xyz first (``out_dim`` attribute), or ``None`` for raw xyz.
-        hidden: Hidden width.
-        out_dim: Output size.
-    """
-
-    def __init__(self, point_features: nn.Module | None = None, hidden: int = 128, out_dim: int = 1) -> None:
-        super().__init__()
-        self.point_features = point_features if point_features is not None else nn.Identity()
-        in_dim = int(getattr(point_features, "out_dim", 3))
-        self.mlp = nn.Sequential(
-            nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, hidden)
-        )
-        self.score = nn.Linear(hidden, 1)
-        self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim))
-
-    def forward(self, points: Tensor) -> Tensor:
-        """Map clouds ``[B, N, 3]`` to outputs ``[B, out_dim]``."""
-        h = self.mlp(self.point_features(points))
-        a = torch.softmax(self.score(h), dim=1)  # [B, N, 1] attention over the points
-        return self.head((a * h).sum(1))
-
-
-def sample_unit_ball(num_clouds: int, num_points: int, seed: int = 0) -> Tensor:
-    """Points uniformly distributed in the unit ball.
-
-    Args:
-        num_clouds: Number of clouds ``B``.
-        num_points: Points per cloud ``N``.
-        seed: Random seed.
-
-    Returns:
-        ``[B, N, 3]`` float32 points.
-    """
-    gen = torch.Generator().manual_seed(seed)
-    d = torch.randn(num_clouds, num_points, 3, generator=gen)
-    d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    r = torch.rand(num_clouds, num_points, 1, generator=gen) ** (1.0 / 3.0)
-    return d * r
-
-
-def sphere_sensitivity(
-    model: nn.Module | Mapping[str, nn.Module] | None = None,
-    num_points: int = 1024,
-    num_clouds: int = 100,
-    bins: int = 20,
-    k: int = 8,
-    scale_k: int = 7,
-    seed: int = 0,
-    hidden: int = 128,
-) -> Spectrum | dict[str, Spectrum]:
-    """The appendix experiment: graph spectrum of an untrained PointNet's input saliency on unit-ball clouds.
-
-    For each of ``num_clouds`` clouds of ``num_points`` points uniform in the unit ball, the saliency is the
-    gradient of the sum of the model's outputs with respect to every point's xyz; it is projected on the
-    cloud's Laplacian eigenvectors (one decomposition per cloud, shared by all models) and binned.
-
-    Args:
-        model: A model ``[B, N, 3] -> outputs``, a mapping of labels to models, or ``None`` for the paper's pair
-            ``{"FF": ToyPointNet(FourierFeatures()), "no FF": ToyPointNet(CartesianFeatures())}`` initialised
-            from ``seed``.
-        num_points: Points per cloud.
-        num_clouds: Number of clouds.
-        bins: Eigenvalue bins over ``[0, 2]``.
-        k: Graph neighbours.
-        scale_k: Zelnik-Manor scale neighbour.
-        seed: Seed of the clouds (and of the default models).
-        hidden: Width of the default models.
-
-    Returns:
-        One [`Spectrum`][fourierpc.analysis.spectrum.Spectrum] for a single model, else a dict by label.
-    """
-    from fourierpc.features import CartesianFeatures, FourierFeatures
-
-    single = isinstance(model, nn.Module)
-    if model is None:
-        gen_state = torch.random.get_rng_state()
-        torch.manual_seed(seed)
-        models = {"FF": ToyPointNet(FourierFeatures(), hidden), "no FF": ToyPointNet(CartesianFeatures(), hidden)}
-        torch.random.set_rng_state(gen_state)
-    elif single:
-        models = {"model": model}
-    else:
-        models = dict(model)
-    clouds = sample_unit_ball(num_clouds, num_points, seed=seed)
-    grads: dict[str, Tensor] = {}
-    for name, m in models.items():
-        pts = clouds.clone().requires_grad_(True)
-        with torch.enable_grad():
-            (g,) = torch.autograd.grad(m(pts).sum(), pts)
-        grads[name] = g.double()
-    energies: dict[str, list[Tensor]] = {name: [] for name in models}
-    fracs: dict[str, list[float]] = {name: [] for name in models}
-    totals: dict[str, list[float]] = {name: [] for name in models}
-    for c in range(num_clouds):
-        lap = knn_laplacian(clouds[c], k=k, scale_k=scale_k, sparse=False)
-        evals, evecs = torch.linalg.eigh(0.5 * (lap + lap.T))
-        for name in models:
-            coeffs = evecs.T @ grads[name][c]
-            e = coeffs.square().sum(1)
-            energies[name].append(bin_energy(evals, coeffs, bins))
-            totals[name].append(float(e.sum()))
-            fracs[name].append(float(e[evals > 1.0].sum() / e.sum().clamp_min(1e-300)))
-    method = (
-        f"untrained PointNet, {num_clouds} unit-ball clouds of {num_points} points; dense float64 eigendecomposition "
-        f"of the symmetric normalised kNN Laplacian (k={k}, Zelnik-Manor K={scale_k})"
-    )
-    out = {}
-    for name in models:
-        stacked = torch.stack(energies[name])
-        out[name] = Spectrum(
-            label=name,
-            bin_edges=[2.0 * i / bins for i in range(bins + 1)],
-            energy=stacked.mean(0).tolist(),
-            fraction_above_one=sum(fracs[name]) / num_clouds,
-            total_energy=sum(totals[name]) / num_clouds,
-            num_frames=num_clouds,
-            num_points=float(num_points),
-            method=method,
-            frame_energy=stacked.tolist(),
-        )
-    return out["model"] if single else out
-
-
 # --------------------------------------------------------------------------------------------- output
 def _is_baseline_label(label: str) -> bool:
     low = label.lower()
@@ -689,3 +400,28 @@ def read_spectra(path: str | Path) -> list[Spectrum]:
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         raise ValueError(f"{path}: key 'schema' must be {SCHEMA!r}")
     return [Spectrum.from_dict(s, where=f"{path}: spectra[{i}]") for i, s in enumerate(data.get("spectra", []))]
+
+
+def iter_samples(loader: Any, history: int, limit: int) -> Iterator[tuple[Observation, str]]:
+    """Yield up to ``limit`` single samples ``(obs with leading history, goal)`` from batches of a loader.
+
+    Args:
+        loader: Iterable of batch dicts (``"obs"`` with leading ``B * history``, ``"goal"``).
+        history: Observation frames per sample.
+        limit: Number of samples.
+
+    Yields:
+        ``(obs, goal)`` per sample.
+    """
+    count = 0
+    for batch in loader:
+        if not isinstance(batch, dict) or "obs" not in batch or "goal" not in batch:
+            raise ValueError("spectrum: validation batches must be dicts with 'obs' and 'goal'")
+        obs: Observation = batch["obs"]
+        for i, goal in enumerate(batch["goal"]):
+            if count >= limit:
+                return
+            yield obs[slice(i * history, (i + 1) * history)], goal
+            count += 1
+        if count >= limit:
+            return

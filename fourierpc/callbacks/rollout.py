@@ -435,7 +435,7 @@ def _method_of(pl_module: LightningModule) -> str | None:
     method = getattr(pl_module, "method", None)
     if isinstance(method, str):
         return method
-    from fourierpc.sim.rollout_cli import method_label
+    from fourierpc._names import method_label
 
     hparams = getattr(pl_module, "hparams", None) or {}
     encoder = hparams.get("encoder") if hasattr(hparams, "get") else None

@@ -98,7 +98,7 @@ class SpectrumCallback(Callback):
 
     def _get_samples(self, trainer: Trainer, history: int) -> list[tuple[Observation, str]]:
         if self._samples is None:
-            from fourierpc.analysis.cli import iter_samples
+            from fourierpc.analysis.spectrum import iter_samples
 
             self._samples = [(o.to("cpu"), g) for o, g in iter_samples(self._val_loader(trainer), history, self.frames)]
             if not self._samples:

@@ -70,7 +70,7 @@ model:
     weight_decay: 0.05
     ema_decay: 0.995
 data:
-  class_path: fourierpc.data.maniskill.ManiSkillDataModule
+  class_path: fourierpc.integrations.maniskill.ManiSkillDataModule
   init_args:
     tasks: [PullCube-v1, PushCube-v1, PokeCube-v1, RollBall-v1]   # the paper's four; demos under root
     root: data/maniskill

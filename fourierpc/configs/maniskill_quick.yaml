@@ -57,7 +57,7 @@ model:
     lr: 1.0e-3
     warmup_steps: 200
 data:
-  class_path: fourierpc.data.maniskill.ManiSkillDataModule
+  class_path: fourierpc.integrations.maniskill.ManiSkillDataModule
   init_args:
     tasks: [PullCube-v1, PushCube-v1, PokeCube-v1, RollBall-v1]
     root: data/maniskill

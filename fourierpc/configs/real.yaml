@@ -71,7 +71,7 @@ model:
     #   init_args: {pretrained: /path/to/RN50.pt}
     # left out, the offline default (all-MiniLM-L6-v2) is used
 data:
-  class_path: fourierpc.data.RealRobotDataModule
+  class_path: fourierpc.integrations.real.RealRobotDataModule
   init_args:
     recording_dir: null                    # set to your recording (or `paths`, a list of them)
     paths: null                            # several recordings / ROS bags / DP3 zarr stores / LeRobot folders

@@ -78,7 +78,7 @@ model:
     weight_decay: 0.05
     ema_decay: 0.995
 data:
-  class_path: fourierpc.data.robocasa.RoboCasaDataModule
+  class_path: fourierpc.integrations.robosuite.RoboCasaDataModule
   init_args:
     tasks: [CoffeeServeMug, CoffeeSetupMug, CoffeePressButton, TurnOnMicrowave, TurnOffMicrowave,
             TurnOnSinkFaucet, TurnOffSinkFaucet, TurnSinkSpout, TurnOnStove, TurnOffStove, OpenDrawer,

@@ -16,6 +16,7 @@ from fourierpc.geometry.filters import (
 )
 from fourierpc.geometry.preprocess import EmptyCloudError, PointCloudPreprocessor
 from fourierpc.geometry.projection import depth_to_points
+from fourierpc.geometry.rotations import quat_to_matrix
 from fourierpc.geometry.sampling import farthest_point_sample, group_patches, knn, valid_mask
 
 __all__ = [
@@ -31,6 +32,7 @@ __all__ = [
     "lengths_mask",
     "max_depth_filter",
     "plane_mask",
+    "quat_to_matrix",
     "random_downsample",
     "remove_invalid",
     "remove_plane",

@@ -5,9 +5,10 @@
 """
 
 from fourierpc.policy.checkpoint import instantiate, load
-from fourierpc.policy.core import POLICY_ARGS, ConcatEncoders, Policy, default_goal_encoder
+from fourierpc.policy.core import POLICY_ARGS, Policy
 from fourierpc.policy.lightning import DiffusionPolicy
 from fourierpc.policy.normalize import MinMaxNormalizer, StandardNormalizer
+from fourierpc.policy.parts import ConcatEncoders, default_goal_encoder
 
 __all__ = [
     "POLICY_ARGS",

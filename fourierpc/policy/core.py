@@ -10,9 +10,11 @@ from torch import Tensor, nn
 from fourierpc.diffusion import EDM, SAMPLERS, TransformerDenoiser
 from fourierpc.features.fourier import FourierFeatures
 from fourierpc.policy.normalize import MinMaxNormalizer, StandardNormalizer
+from fourierpc.policy.parts import ConcatEncoders, default_goal_encoder  # noqa: F401  (their old import path)
 from fourierpc.types import Observation
 
-__all__ = ["POLICY_ARGS", "ConcatEncoders", "Policy", "default_goal_encoder"]
+__all__ = ["POLICY_ARGS", "Policy"]
+
 
 POLICY_ARGS = (
     "action_dim",
@@ -44,6 +46,8 @@ POLICY_ARGS = (
     "temporal_ensemble",
     "cache_kv",
 )
+
+
 """Hyper-parameters of ``DiffusionPolicy`` that are passed on to ``Policy``."""
 
 
@@ -52,41 +56,6 @@ def _rotate_xy(xy: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
     x, y = xy[..., 0], xy[..., 1]
     turned = torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
     return torch.cat([turned, xy[..., 2:]], dim=-1) if xy.shape[-1] > 2 else turned
-
-
-def default_goal_encoder() -> nn.Module:
-    """The offline default goal encoder, [`SentenceGoalEncoder`][fourierpc.goals.SentenceGoalEncoder]."""
-    from fourierpc.goals import SentenceGoalEncoder
-
-    return SentenceGoalEncoder()
-
-
-class ConcatEncoders(nn.Module):
-    """Several observation encoders whose tokens are concatenated (e.g. RGB + PointPatch).
-
-    Tokens of encoders whose ``token_dim`` differs from ``token_dim`` are projected linearly.
-
-    Args:
-        encoders: The encoders (each with ``token_dim``, ``num_tokens`` and ``forward(obs)``).
-        token_dim: Common token width (default: the largest encoder ``token_dim``).
-    """
-
-    def __init__(self, encoders: list[nn.Module], token_dim: int | None = None) -> None:
-        super().__init__()
-        if not encoders:
-            raise ValueError("ConcatEncoders needs at least one encoder")
-        self.encoders = nn.ModuleList(encoders)
-        dims = [int(e.token_dim) for e in encoders]
-        self.token_dim = token_dim if token_dim is not None else max(dims)
-        self.proj = nn.ModuleList(
-            [nn.Identity() if d == self.token_dim else nn.Linear(d, self.token_dim) for d in dims]
-        )
-        counts = [getattr(e, "num_tokens", None) for e in encoders]
-        self.num_tokens = None if any(c is None for c in counts) else int(sum(counts))
-
-    def forward(self, obs: Observation) -> Tensor:
-        """Encode ``obs`` with every encoder and concatenate the tokens: ``[B, sum n_i, token_dim]``."""
-        return torch.cat([p(e(obs)) for e, p in zip(self.encoders, self.proj)], dim=1)
 
 
 class Policy(nn.Module):

@@ -6,7 +6,7 @@ evaluation harness, ``RolloutCallback`` and ``fourierpc rollout``.
 
 Environments are built by name with [`make_env`][fourierpc.sim.make_env]. A name is either one
 registered with [`register_env`][fourierpc.sim.register_env] (``"precision"``) or an import path of a
-class or factory (``"fourierpc.sim.precision.PrecisionEnv"`` or ``"fourierpc.sim.precision:PrecisionEnv"``).
+class or factory (``"fourierpc.integrations.precision.PrecisionEnv"`` or ``"fourierpc.integrations.precision:PrecisionEnv"``).
 Registered factories may themselves be import-path strings, so registering an adapter whose simulator is
 not installed costs nothing until it is built.
 """
@@ -171,7 +171,7 @@ def make_env(name_or_class_path: str, **kwargs: Any) -> Env:
 
     Args:
         name_or_class_path: A registered name (see [`list_envs`][fourierpc.sim.list_envs]) or an import path
-            (``"fourierpc.sim.precision.PrecisionEnv"``).
+            (``"fourierpc.integrations.precision.PrecisionEnv"``).
         **kwargs: Passed to the factory.
 
     Returns:

@@ -17,7 +17,7 @@ from typing import Any
 import lightning.pytorch as pl
 import numpy as np
 
-from fourierpc.data.store import Episode, EpisodeWriter
+from fourierpc.data.episode import Episode, EpisodeWriter
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]

@@ -12,10 +12,11 @@ import pytest
 import torch
 
 from fourierpc import Observation
-from fourierpc.data import EpisodeWriter, RealRobotDataModule, RecordingError, check_recording, open_recording
+from fourierpc.data import EpisodeWriter
 from fourierpc.features import FourierFeatures
 from fourierpc.geometry import EmptyCloudError, PointCloudPreprocessor
 from fourierpc.goals import LearnedGoalEmbedding
+from fourierpc.integrations.real import RealRobotDataModule, RecordingError, check_recording, open_recording
 from fourierpc.policy import Policy, instantiate
 from reliability._helpers import tiny_episodes
 
@@ -204,7 +205,7 @@ def _checkpoint(path: Path, action_dim: int, proprio_dim: int, encoder: dict) ->
 
 
 def test_checkpoint_with_wrong_action_dim_for_the_env(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from fourierpc.sim.rollout_cli import rollout_main
+    from fourierpc.cli.rollout import rollout_main
 
     ckpt = _checkpoint(tmp_path / "a3.ckpt", action_dim=3, proprio_dim=5, encoder=_spec())
     code = rollout_main(["--ckpt", str(ckpt), "--env", "precision", "--episodes", "1", "--no-progress"])
@@ -253,7 +254,7 @@ def test_checkpoint_that_is_not_a_policy(tmp_path: Path) -> None:
 
 # --------------------------------------------------------------------------------------- configs
 def test_config_with_a_typo(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from fourierpc.cli import main
+    from fourierpc.cli.main import main
     from reliability._helpers import fit_config
 
     config = json.loads(fit_config(tmp_path).read_text())
@@ -267,7 +268,7 @@ def test_config_with_a_typo(tmp_path: Path, capsys: pytest.CaptureFixture) -> No
 
 
 def test_command_line_typo(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from fourierpc.cli import main
+    from fourierpc.cli.main import main
     from reliability._helpers import fit_config
 
     with pytest.raises(SystemExit) as info:
@@ -277,7 +278,7 @@ def test_command_line_typo(tmp_path: Path, capsys: pytest.CaptureFixture) -> Non
 
 
 def test_unknown_shipped_config_name(capsys: pytest.CaptureFixture) -> None:
-    from fourierpc.cli import main
+    from fourierpc.cli.main import main
 
     assert main(["fit", "--config", "no_such_config.yaml"]) == 2
     assert "neither a file nor a shipped config" in capsys.readouterr().err
@@ -286,7 +287,7 @@ def test_unknown_shipped_config_name(capsys: pytest.CaptureFixture) -> None:
 # ----------------------------------------------------------------------------------- issue-20 cases
 @pytest.mark.parametrize("fill", [0, np.nan])
 def test_check_fails_a_recording_whose_frames_yield_no_point(tmp_path: Path, fill: float, capsys) -> None:  # noqa: ANN001
-    from fourierpc.cli import main
+    from fourierpc.cli.main import main
 
     depth = np.full((T, H, W), fill, np.float32) if np.isnan(fill) else np.zeros((T, H, W), np.uint16)
     _recording(tmp_path / "rec", **{"cameras/front/depth": depth})
@@ -297,7 +298,7 @@ def test_check_fails_a_recording_whose_frames_yield_no_point(tmp_path: Path, fil
 
 
 def test_check_uses_the_config_preprocessing(tmp_path: Path, capsys) -> None:  # noqa: ANN001
-    from fourierpc.cli import main
+    from fourierpc.cli.main import main
 
     _recording(tmp_path / "rec")  # depth 0.5 m along +z from a camera at z = 1: points at z = 1.5
     assert main(["data", "check", str(tmp_path / "rec")]) == 0
@@ -308,7 +309,7 @@ def test_check_uses_the_config_preprocessing(tmp_path: Path, capsys) -> None:  #
 
 
 def test_info_reports_timestamps_that_do_not_match_actions(tmp_path: Path, capsys) -> None:  # noqa: ANN001
-    from fourierpc.cli import main
+    from fourierpc.cli.main import main
 
     _recording(tmp_path / "rec", timestamps=np.arange(T - 1, dtype=np.float64) * 0.1)
     assert main(["data", "info", str(tmp_path / "rec")]) == 0
@@ -317,7 +318,7 @@ def test_info_reports_timestamps_that_do_not_match_actions(tmp_path: Path, capsy
 
 
 def test_damaged_cache_and_edited_manifest_get_one_line_rc_1(tmp_path: Path, capsys) -> None:  # noqa: ANN001
-    from fourierpc.cli import main
+    from fourierpc.cli.main import main
 
     cache = tmp_path / "cache"
     with EpisodeWriter(cache, {"source": "test"}) as w:

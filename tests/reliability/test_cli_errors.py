@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from fourierpc.cli import main
+from fourierpc.cli.main import main
 
 
 @pytest.mark.parametrize(

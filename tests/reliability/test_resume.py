@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from fourierpc.data.base import BaseDataModule, EpochSampler
+from fourierpc.data.base import BaseDataModule
+from fourierpc.data.dataset import EpochSampler
 from reliability._helpers import (
     SHIPPED_TRANSFORM,
     StallAtStep,

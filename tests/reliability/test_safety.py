@@ -77,7 +77,7 @@ socket.create_connection = refuse
 socket.getaddrinfo = refuse
 
 import torch
-from fourierpc.cli import main
+from fourierpc.cli.main import main
 from fourierpc.data import BaseDataModule
 from fourierpc.policy import load
 

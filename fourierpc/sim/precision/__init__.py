@@ -1,59 +1,16 @@
-"""The built-in high-precision task: insert a held square peg into the slot the goal text names.
+"""Deprecated: moved to ``fourierpc.integrations.precision`` (this path works until fourierpc 0.3)."""
 
-A dependency-free benchmark (torch and numpy only): a table, a fixture with square slots at a random pose,
-and a floating end-effector holding a peg. Observations are point clouds made the real way (z-depth
-images ray cast from virtual pinhole cameras, unprojected and preprocessed by
-[`PointCloudPreprocessor`][fourierpc.geometry.PointCloudPreprocessor]); success needs the peg inside the
-goal slot's opening, which is only ``clearance`` (default 4 mm) wider than the peg. See the user guide
-page "Built-in precision task".
-"""
+from fourierpc._deprecated import reexport
 
-from fourierpc.sim.precision.dynamics import (
-    PegState,
-    footprint_extent,
-    is_free,
-    overlaps_fixture,
-    slot_containing,
-    step_peg,
+reexport(
+    globals(),
+    "fourierpc.sim.precision",
+    ["fourierpc.integrations.precision"],
+    {
+        "fourierpc.sim.precision.dynamics": "fourierpc.integrations.precision.dynamics",
+        "fourierpc.sim.precision.env": "fourierpc.integrations.precision.env",
+        "fourierpc.sim.precision.expert": "fourierpc.integrations.precision.expert",
+        "fourierpc.sim.precision.raycast": "fourierpc.integrations.precision.raycast",
+        "fourierpc.sim.precision.scene": "fourierpc.integrations.precision.scene",
+    },
 )
-from fourierpc.sim.precision.env import PrecisionEnv, make_preprocessor, torch_threads
-from fourierpc.sim.precision.expert import ExpertEpisode, PrecisionExpert, run_expert
-from fourierpc.sim.precision.raycast import Boxes, camera_rays, intrinsics_from_fov, look_at, raycast_boxes
-from fourierpc.sim.precision.scene import (
-    PrecisionConfig,
-    Scene,
-    fixture_boxes,
-    goal_texts,
-    peg_boxes,
-    sample_scene,
-    slot_names,
-    table_boxes,
-)
-
-__all__ = [
-    "Boxes",
-    "ExpertEpisode",
-    "PegState",
-    "PrecisionConfig",
-    "PrecisionEnv",
-    "PrecisionExpert",
-    "Scene",
-    "camera_rays",
-    "fixture_boxes",
-    "footprint_extent",
-    "goal_texts",
-    "intrinsics_from_fov",
-    "is_free",
-    "look_at",
-    "make_preprocessor",
-    "overlaps_fixture",
-    "peg_boxes",
-    "raycast_boxes",
-    "run_expert",
-    "sample_scene",
-    "slot_containing",
-    "slot_names",
-    "step_peg",
-    "table_boxes",
-    "torch_threads",
-]

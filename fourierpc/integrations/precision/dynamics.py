@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fourierpc.sim.precision.scene import PrecisionConfig, Scene
+from fourierpc.integrations.precision.scene import PrecisionConfig, Scene
 
 __all__ = ["PegState", "footprint_extent", "is_free", "overlaps_fixture", "slot_containing", "step_peg"]
 

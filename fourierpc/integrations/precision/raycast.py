@@ -1,7 +1,7 @@
 """Batched ray casting of yawed boxes and pinhole cameras (OpenCV axes), in torch.
 
 Every solid of the precision task is a box that is axis-aligned in its own frame and rotated by a yaw
-about the world z axis. [`raycast_boxes`][fourierpc.sim.precision.raycast.raycast_boxes] intersects all
+about the world z axis. [`raycast_boxes`][fourierpc.integrations.precision.raycast.raycast_boxes] intersects all
 rays with all boxes at once by the slab method and keeps the nearest hit, so a depth image is a handful of
 tensor operations whatever its size.
 

@@ -30,8 +30,14 @@ from typing import Any
 
 import numpy as np
 
-from fourierpc.data.imports._common import ArrayEpisode, ImportReport, MappingError, load_mapping, tree_signature
-from fourierpc.data.real import RecordingError
+from fourierpc.integrations.real.format import RecordingError
+from fourierpc.integrations.real.imports._common import (
+    ArrayEpisode,
+    ImportReport,
+    MappingError,
+    load_mapping,
+    tree_signature,
+)
 
 __all__ = ["DP3_MAPPING", "is_dp3", "read_dp3"]
 

@@ -33,7 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from fourierpc.data.imports._common import (
+from fourierpc.geometry import quat_to_matrix
+from fourierpc.integrations.real.format import RecordingError
+from fourierpc.integrations.real.imports._common import (
     REQUIRED,
     ArrayEpisode,
     CameraStream,
@@ -42,7 +44,6 @@ from fourierpc.data.imports._common import (
     load_mapping,
     stream_spec,
 )
-from fourierpc.data.real import RecordingError
 
 __all__ = ["ROSBAG_MAPPING", "TfBuffer", "find_bags", "read_rosbag"]
 
@@ -200,20 +201,9 @@ def _vector(msg: Any, field: str | None, where: str, stamp: float) -> np.ndarray
 # --------------------------------------------------------------------------------------------------------
 # Transforms
 # --------------------------------------------------------------------------------------------------------
-def _quat_matrix(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def _pose(t: np.ndarray, q: np.ndarray) -> np.ndarray:
     m = np.eye(4)
-    m[:3, :3] = _quat_matrix(q)
+    m[:3, :3] = quat_to_matrix(q)
     m[:3, 3] = t
     return m
 

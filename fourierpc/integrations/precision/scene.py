@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from fourierpc.sim.precision.raycast import Boxes
+from fourierpc.integrations.precision.raycast import Boxes
 
 __all__ = [
     "PrecisionConfig",
@@ -69,7 +69,7 @@ class PrecisionConfig:
         table_margin: Points below ``table_margin`` (the table plane is ``z = 0``) are removed (m).
         observe_target: Also observe the goal slot's true pose as ``obs.target`` ``[x, y, fixture yaw]``
             (privileged state, for the oracle of ``precision_oracle.yaml``; see
-            [`Scene.goal_target`][fourierpc.sim.precision.Scene.goal_target]).
+            [`Scene.goal_target`][fourierpc.integrations.precision.Scene.goal_target]).
     """
 
     clearance: float = 0.004

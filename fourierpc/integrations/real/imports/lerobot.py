@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from fourierpc.data.imports._common import (
+from fourierpc.integrations.real.format import RecordingError
+from fourierpc.integrations.real.imports._common import (
     REQUIRED,
     ArrayEpisode,
     CameraStream,
@@ -47,7 +48,6 @@ from fourierpc.data.imports._common import (
     matrix,
     tree_signature,
 )
-from fourierpc.data.real import RecordingError
 
 __all__ = ["LEROBOT_MAPPING", "is_lerobot", "read_lerobot"]
 

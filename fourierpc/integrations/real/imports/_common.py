@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from fourierpc.data.real import EpisodeSource, Problem, RecordingError
+from fourierpc.integrations.real.check import Problem
+from fourierpc.integrations.real.format import EpisodeSource, RecordingError
 
 __all__ = [
     "REQUIRED",

@@ -3,7 +3,7 @@
 ``fourierpc fit|validate|test|predict`` is a LightningCLI in subclass mode for model and data, so any
 encoder, feature map or datamodule is chosen by ``class_path`` in YAML (short class names resolve because
 this module imports the subpackages). The project's own verbs (``configs``, ``demos``, ``rollout``, ...)
-live in [`COMMANDS`][fourierpc.cli.COMMANDS]: adding one is one entry there plus one function that takes
+live in [`COMMANDS`][fourierpc.cli.main.COMMANDS]: adding one is one entry there plus one function that takes
 the remaining ``argv``.
 
 ``--config NAME.yaml`` that is not an existing file resolves against the configs shipped in
@@ -25,6 +25,7 @@ from fourierpc._names import COMPONENT_MODULES
 
 __all__ = [
     "COMMANDS",
+    "DEFAULT_CONFIG",
     "LIGHTNING_VERBS",
     "Command",
     "ConfigError",
@@ -32,6 +33,7 @@ __all__ = [
     "check_lightning_argv",
     "config_chain",
     "config_dir",
+    "configs_main",
     "list_configs",
     "main",
     "resolve_config",
@@ -63,17 +65,17 @@ class Command:
 
 
 COMMANDS: dict[str, Command] = {
-    "configs": Command("fourierpc.cli:configs_main", "List the configs shipped with fourierpc."),
-    "rollout": Command("fourierpc.sim.rollout_cli:rollout_main", "Evaluate a checkpoint in simulation (JSON results)."),
-    "demos": Command("fourierpc.sim.demos:demos_main", "Generate demonstrations into the episode cache."),
+    "configs": Command("fourierpc.cli.main:configs_main", "List the configs shipped with fourierpc."),
+    "rollout": Command("fourierpc.cli.rollout:rollout_main", "Evaluate a checkpoint in simulation (JSON results)."),
+    "demos": Command("fourierpc.cli.demos:demos_main", "Generate demonstrations into the episode cache."),
     "data": Command(
-        "fourierpc.data.cli:data_main", "Inspect, view, check and convert datasets (info|show|check|convert)."
+        "fourierpc.cli.data:data_main", "Inspect, view, check and convert datasets (info|show|check|convert)."
     ),
     "spectrum": Command(
-        "fourierpc.analysis.cli:spectrum_main", "Graph-Fourier spectrum of a policy's saliency (JSON + HTML)."
+        "fourierpc.cli.analysis:spectrum_main", "Graph-Fourier spectrum of a policy's saliency (JSON + HTML)."
     ),
     "report": Command(
-        "fourierpc.analysis.cli:report_main", "Bootstrap IQM table and bar chart from rollout JSON files."
+        "fourierpc.cli.analysis:report_main", "Bootstrap IQM table and bar chart from rollout JSON files."
     ),
 }
 """Project verbs by name. Issues that add a verb add one line here."""
@@ -81,7 +83,7 @@ COMMANDS: dict[str, Command] = {
 
 def config_dir() -> Path:
     """Folder of the configs shipped inside the package."""
-    return Path(__file__).resolve().parent / "configs"
+    return Path(__file__).resolve().parent.parent / "configs"
 
 
 def list_configs() -> dict[str, str]:

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from fourierpc.sim.precision.env import PrecisionEnv
+from fourierpc.integrations.precision.env import PrecisionEnv
 
 __all__ = ["ExpertEpisode", "PrecisionExpert", "run_expert"]
 
@@ -85,7 +85,7 @@ class PrecisionExpert:
             rng: Random generator of the expert.
 
         Returns:
-            The style dict passed to [`act`][fourierpc.sim.precision.PrecisionExpert.act].
+            The style dict passed to [`act`][fourierpc.integrations.precision.PrecisionExpert.act].
         """
         if self.noise == 0:
             return {"hover": float(np.mean(self.hover_range)), "speed": 1.0}
@@ -130,7 +130,7 @@ class PrecisionExpert:
         Args:
             env: The env (its ``scene`` and ``state`` are read).
             rng: Random generator of the noise.
-            style: From [`begin`][fourierpc.sim.precision.PrecisionExpert.begin].
+            style: From [`begin`][fourierpc.integrations.precision.PrecisionExpert.begin].
 
         Returns:
             ``(dx, dy, dz, dyaw)`` float32, within the env's per-step limits.
@@ -145,7 +145,7 @@ class PrecisionExpert:
         Args:
             env: The env (its ``scene`` and ``state`` are read).
             rng: Random generator of the noise.
-            style: From [`begin`][fourierpc.sim.precision.PrecisionExpert.begin].
+            style: From [`begin`][fourierpc.integrations.precision.PrecisionExpert.begin].
 
         Returns:
             ``(executed, label)``, each ``(dx, dy, dz, dyaw)`` float32 within the per-step limits; ``label`` is

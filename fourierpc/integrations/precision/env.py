@@ -21,8 +21,8 @@ import numpy as np
 import torch
 
 from fourierpc.geometry import PointCloudPreprocessor
-from fourierpc.sim.precision.dynamics import PegState, slot_containing, step_peg
-from fourierpc.sim.precision.raycast import (
+from fourierpc.integrations.precision.dynamics import PegState, slot_containing, step_peg
+from fourierpc.integrations.precision.raycast import (
     Boxes,
     camera_rays,
     intrinsics_from_fov,
@@ -30,7 +30,7 @@ from fourierpc.sim.precision.raycast import (
     pixel_window_indices,
     raycast_boxes,
 )
-from fourierpc.sim.precision.scene import (
+from fourierpc.integrations.precision.scene import (
     PrecisionConfig,
     Scene,
     fixture_boxes,
@@ -98,7 +98,7 @@ class PrecisionEnv:
         seed: Seeds the episode seeds drawn by ``reset(seed=None)``.
         preprocessor: Point-cloud preprocessing; ``None`` builds the task's own from ``config``.
         num_threads: Torch threads while rendering (restored afterwards); ``None`` leaves them alone.
-        **overrides: Fields of [`PrecisionConfig`][fourierpc.sim.precision.PrecisionConfig] to change
+        **overrides: Fields of [`PrecisionConfig`][fourierpc.integrations.precision.PrecisionConfig] to change
             (e.g. ``clearance=0.002``), applied on top of ``config``.
 
     Attributes:
@@ -203,7 +203,7 @@ class PrecisionEnv:
             success; truncated after ``max_episode_steps``. ``info`` holds ``success``, ``slot`` (index of the
             slot the peg is in, ``-1`` if none), ``insertion`` (depth of the tip below the fixture top, m),
             ``goal_index``, ``steps`` and ``metrics`` (see
-            [`precision_errors`][fourierpc.sim.precision.PrecisionEnv.precision_errors]).
+            [`precision_errors`][fourierpc.integrations.precision.PrecisionEnv.precision_errors]).
 
         Raises:
             RuntimeError: If ``reset`` was not called.
@@ -223,7 +223,7 @@ class PrecisionEnv:
             action: ``(dx, dy, dz, dyaw)``.
 
         Returns:
-            The ``info`` dict of [`status`][fourierpc.sim.precision.PrecisionEnv.status].
+            The ``info`` dict of [`status`][fourierpc.integrations.precision.PrecisionEnv.status].
 
         Raises:
             RuntimeError: If ``reset`` was not called.

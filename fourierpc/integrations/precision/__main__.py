@@ -1,4 +1,4 @@
-"""``python -m fourierpc.sim.precision``: measure the task's speed and the expert's success rate.
+"""``python -m fourierpc.integrations.precision``: measure the task's speed and the expert's success rate.
 
 Prints the median env steps per second with observations (ray casting plus preprocessing) in wall time
 and per CPU-second (robust to other jobs on the machine), the same without observations (dynamics only),
@@ -14,8 +14,8 @@ import time
 import numpy as np
 import torch
 
-from fourierpc.sim.precision.env import PrecisionEnv
-from fourierpc.sim.precision.expert import PrecisionExpert, run_expert
+from fourierpc.integrations.precision.env import PrecisionEnv
+from fourierpc.integrations.precision.expert import PrecisionExpert, run_expert
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     Returns:
         Exit code 0.
     """
-    parser = argparse.ArgumentParser(prog="python -m fourierpc.sim.precision", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m fourierpc.integrations.precision", description=__doc__)
     parser.add_argument("--episodes", type=int, default=20, help="expert episodes per measurement")
     parser.add_argument("--clearance", type=float, default=None, help="slot clearance in metres")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")

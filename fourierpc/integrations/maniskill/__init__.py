@@ -1,0 +1,61 @@
+"""ManiSkill3: the env adapter, its frame conversion, demonstrations (motion planning and scripted experts), the datamodule.
+
+* [`ManiSkillEnv`][fourierpc.integrations.maniskill.ManiSkillEnv] (`env.py`): a ManiSkill3 task as a
+  fourierpc env, fused point clouds from its cameras.
+* `frames.py`: observation conversion shared by the env and the datamodule (clouds, depth, proprio, goals).
+* `demos.py` / `experts.py`: demonstrations from ManiSkill's motion-planning solutions and from the
+  scripted experts of PokeCube and RollBall, replayed to point clouds.
+* [`ManiSkillDataModule`][fourierpc.integrations.maniskill.ManiSkillDataModule] (`datamodule.py`): trajectory
+  files to the episode cache.
+
+ManiSkill itself is imported only when an env is built or demonstrations are made.
+"""
+
+from fourierpc.integrations.maniskill.datamodule import ManiSkillDataModule, frame_cloud, read_trajectory_index
+from fourierpc.integrations.maniskill.demos import demo_path, make_maniskill_demos
+from fourierpc.integrations.maniskill.env import ManiSkillEnv
+from fourierpc.integrations.maniskill.experts import (
+    SCRIPTED_MANISKILL,
+    ManiSkillExpert,
+    PokeCubeExpert,
+    RollBallExpert,
+    record_scripted_demos,
+)
+from fourierpc.integrations.maniskill.frames import (
+    MANISKILL_GOALS,
+    MOTION_PLANNING_TASKS,
+    PAPER_TASKS,
+    PROPRIO_KEYS,
+    TARGET_ACTORS,
+    depth_frame,
+    goal_text,
+    maniskill_preprocessor,
+    pointcloud_frame,
+    proprio_from_obs,
+    resolve_target_actor,
+)
+
+__all__ = [
+    "MANISKILL_GOALS",
+    "MOTION_PLANNING_TASKS",
+    "ManiSkillDataModule",
+    "ManiSkillEnv",
+    "ManiSkillExpert",
+    "PAPER_TASKS",
+    "PROPRIO_KEYS",
+    "PokeCubeExpert",
+    "RollBallExpert",
+    "SCRIPTED_MANISKILL",
+    "TARGET_ACTORS",
+    "demo_path",
+    "depth_frame",
+    "frame_cloud",
+    "goal_text",
+    "make_maniskill_demos",
+    "maniskill_preprocessor",
+    "pointcloud_frame",
+    "proprio_from_obs",
+    "read_trajectory_index",
+    "record_scripted_demos",
+    "resolve_target_actor",
+]
