@@ -17,12 +17,11 @@ FF hook), generated from the registry's class attributes and these measurements.
 from __future__ import annotations
 
 import argparse
+import functools
 import inspect
 import os
 import platform
-import statistics
 import sys
-import time
 
 import torch
 
@@ -33,6 +32,10 @@ from fourierpc.encoders import MultiModal, PointPatch, create_encoder, get_encod
 from fourierpc.encoders.image import RGB  # noqa: E402
 from fourierpc.features import CartesianFeatures, FourierFeatures  # noqa: E402
 from fourierpc.geometry import random_downsample, voxel_downsample  # noqa: E402
+
+if os.path.dirname(os.path.abspath(__file__)) not in sys.path:  # the shared timing helper beside this script
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import round_robin  # noqa: E402
 
 
 def tabletop(batch: int, points: int, seed: int = 0) -> torch.Tensor:
@@ -107,27 +110,17 @@ def main(argv: list[str] | None = None) -> None:
         point_maps=torch.rand(b, v, 3, s, s, generator=g) - 0.5,
     ).to(device)
 
-    def sync() -> None:
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-
     results = []
     for name in names:
         variants = {k: build(name, k) for k in ("ff", "cartesian")}
         variants = {k: m.to(device).eval() for k, m in variants.items() if m is not None}
-        times: dict[str, list[float]] = {k: [] for k in variants}
         tokens = None
         with torch.no_grad():
             for m in variants.values():  # warm-up
                 tokens = m(obs).shape[1]
-            sync()
-            for _ in range(args.repeats):
-                for k, m in variants.items():  # alternate the variants: both see the same machine load
-                    t0 = time.perf_counter()
-                    m(obs)
-                    sync()
-                    times[k].append(time.perf_counter() - t0)
-        med = {k: statistics.median(t) for k, t in times.items()}
+            # alternate the variants: both see the same machine load
+            fns = {k: functools.partial(m, obs) for k, m in variants.items()}
+            med = round_robin(fns, args.repeats, device, warmup=0).medians()
         results.append(
             dict(
                 name=name,

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import argparse
 import functools
-import statistics
-import time
+import os
+import sys
 from collections.abc import Callable
 
 import torch
@@ -22,6 +22,10 @@ from fourierpc import Observation
 from fourierpc.features import FourierFeatures
 from fourierpc.goals import LearnedGoalEmbedding
 from fourierpc.policy import Policy
+
+if os.path.dirname(os.path.abspath(__file__)) not in sys.path:  # the shared timing helper beside this script
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import round_robin  # noqa: E402
 
 GOALS = ["push the cube to the goal", "pull the cube back"]
 
@@ -34,22 +38,6 @@ def make_encoder() -> tuple[torch.nn.Module, str]:
 
         return DP3(point_features=FourierFeatures()), "DP3 + FF (PointPatch unavailable)"
     return PointPatch(point_features=FourierFeatures()), "PointPatch + FF"
-
-
-def timed_round_robin(fns: dict[str, Callable[[], object]], device: torch.device, repeats: int) -> dict[str, float]:
-    """Median milliseconds of each function, timed in interleaved rounds so all see the same machine load."""
-    times: dict[str, list[float]] = {k: [] for k in fns}
-    for r in range(repeats + 2):
-        for name, fn in fns.items():
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            t0 = time.perf_counter()
-            fn()
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            if r >= 2:  # two warm-up rounds
-                times[name].append(time.perf_counter() - t0)
-    return {k: statistics.median(v) * 1e3 for k, v in times.items()}
 
 
 def _call(pol: Policy, obs: Observation, goals: list[str], cache: bool) -> torch.Tensor:
@@ -103,7 +91,8 @@ def main() -> None:
                 fns[f"{attention}/no cache"] = functools.partial(_call, pol, obs, goals, False)
             if "full/cache" in fns:
                 del fns["full/cache"]  # attention="full" has nothing to cache
-            t = timed_round_robin(fns, device, args.repeats)
+            # median ms, two interleaved warm-up rounds, so all variants see the same machine load
+            t = {k: sec * 1e3 for k, sec in round_robin(fns, args.repeats, device, warmup=2).medians().items()}
         for attention in variants:
             t_enc, t_den = t[f"{attention}/enc"], t[f"{attention}/den"]
             ref = t_enc + args.steps * t_den

@@ -17,9 +17,8 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import statistics
-import time
-from collections.abc import Callable
+import os
+import sys
 
 import numpy as np
 import torch
@@ -27,24 +26,13 @@ import torch
 from fourierpc.features import FourierFeatures
 from fourierpc.geometry import farthest_point_sample, knn, voxel_downsample
 
+if os.path.dirname(os.path.abspath(__file__)) not in sys.path:  # the shared timing helper beside this script
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import median_time  # noqa: E402
+
 
 def _has(name: str) -> bool:
     return importlib.util.find_spec(name) is not None
-
-
-def median_time(fn: Callable[[], object], repeats: int, device: str = "cpu", warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        if device == "cuda":
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        fn()
-        if device == "cuda":
-            torch.cuda.synchronize()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def row(name: str, ours: float, theirs: float | None, target: float | None = None, note: str = "") -> None:

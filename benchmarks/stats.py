@@ -9,12 +9,18 @@ and extrapolated linearly to 50,000 (it is the same work per experiment).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
-import time
+import sys
+from collections.abc import Callable
 
 import numpy as np
 
 from fourierpc.analysis.stats import bootstrap_experiments
+
+if os.path.dirname(os.path.abspath(__file__)) not in sys.path:  # the shared timing helper beside this script
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import round_robin  # noqa: E402
 
 
 def loop_bootstrap(success: np.ndarray, n_boot: int, seed: int = 0) -> np.ndarray:
@@ -32,6 +38,19 @@ def loop_bootstrap(success: np.ndarray, n_boot: int, seed: int = 0) -> np.ndarra
     return out
 
 
+class Seeded:
+    """Calls ``fn(seed)`` with seed 0, 1, 2, ... on successive calls (the repeat's index) and keeps the last result."""
+
+    def __init__(self, fn: Callable[[int], np.ndarray]) -> None:
+        self.fn = fn
+        self.seed = 0
+        self.last: np.ndarray | None = None
+
+    def __call__(self) -> None:
+        self.last = self.fn(self.seed)
+        self.seed += 1
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--repeats", type=int, default=3)
@@ -41,20 +60,15 @@ def main() -> None:
     rng = np.random.default_rng(0)
     success = (rng.random((5, 3, 100)) < 0.4).astype(np.float64)
 
-    vec, idx = [], []
-    for r in range(args.repeats):
-        t = time.perf_counter()
-        values = bootstrap_experiments(success, n_boot=args.n_boot, seed=r)
-        vec.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        bootstrap_experiments(success, n_boot=args.n_boot, seed=r, method="index")
-        idx.append(time.perf_counter() - t)
-    loop = []
-    for r in range(args.repeats):
-        t = time.perf_counter()
-        ref = loop_bootstrap(success, args.loop_experiments, seed=r)
-        loop.append((time.perf_counter() - t) * args.n_boot / args.loop_experiments)
-    v, vi, lp = statistics.median(vec), statistics.median(idx), statistics.median(loop)
+    # the two vectorised samplers interleaved (binomial, index, binomial, ...), then the loop; no warm-up
+    vec = Seeded(lambda seed: bootstrap_experiments(success, n_boot=args.n_boot, seed=seed))
+    idx = Seeded(lambda seed: bootstrap_experiments(success, n_boot=args.n_boot, seed=seed, method="index"))
+    med = round_robin({"binomial": vec, "index": idx}, args.repeats, warmup=0).medians()
+    v, vi = med["binomial"], med["index"]
+    loop = Seeded(lambda seed: loop_bootstrap(success, args.loop_experiments, seed=seed))
+    loop_s = round_robin({"loop": loop}, args.repeats, warmup=0).wall["loop"]
+    lp = statistics.median(t * args.n_boot / args.loop_experiments for t in loop_s)
+    values, ref = vec.last, loop.last
     print(f"data: seeds x checkpoints x episodes = {success.shape}, {args.n_boot:,} simulated experiments")
     print(f"vectorised, binomial sampler (default): median {v:.3f} s over {args.repeats} runs")
     print(f"vectorised, index sampler:              median {vi:.3f} s")

@@ -53,6 +53,10 @@ from fourierpc.geometry.projection import depth_to_points
 from fourierpc.goals import LearnedGoalEmbedding
 from fourierpc.policy import DiffusionPolicy
 
+if os.path.dirname(os.path.abspath(__file__)) not in sys.path:  # the shared timing helper beside this script
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _timing import round_robin  # noqa: E402
+
 ALL_ENCODERS = ("PointPatch", "PointPatchAttn", "PCM", "DP3", "PointTransformer", "PointMap", "RGB", "MultiModal")
 NO_FF_HOOK = ("RGB",)  # encoders without a point feature map: one row, no ratio
 HORIZON, ACTION_DIM, PROPRIO_DIM = 10, 4, 5
@@ -307,18 +311,12 @@ def autocast_factory(precision: str, device: torch.device) -> Callable[[], conte
 
 
 def time_variants(variants: list[Variant], repeats: int, device: torch.device, warmup: int = 1) -> None:
-    """Interleave the variants (A B C ... A B C ...) and record each step's wall time."""
-    for v in variants:
-        for _ in range(warmup):
-            v.step()
-    for _ in range(repeats):
-        for v in variants:
-            sync(device)
-            t0, c0 = time.perf_counter(), time.process_time()
-            v.step()
-            sync(device)
-            v.times.append(time.perf_counter() - t0)
-            v.cpu_times.append(time.process_time() - c0)
+    """Interleave the variants (A B C ... A B C ...) and record each step's wall and process CPU time."""
+    fns = {f"{i}: {v.label}": v.step for i, v in enumerate(variants)}
+    timings = round_robin(fns, repeats, device, warmup, cpu=True)
+    for key, v in zip(fns, variants):
+        v.times.extend(timings.wall[key])
+        v.cpu_times.extend(timings.cpu[key])
 
 
 def measure_memory(v: Variant, device: torch.device) -> int:
@@ -610,19 +608,12 @@ def fixes_section(args: argparse.Namespace, variants: list[Variant], setting: Se
     saved = [p.detach().clone() for p in params]
     for p in params:
         p.grad = torch.randn_like(p) * 1e-3
-    times: dict[str, list[float]] = {k: [] for k in opts}
-    for _ in range(1 + 2 * setting.repeats):
-        for k, o in opts.items():
-            sync(device)
-            t0 = time.perf_counter()
-            o.step()
-            sync(device)
-            times[k].append(time.perf_counter() - t0)
+    timings = round_robin({k: o.step for k, o in opts.items()}, 2 * setting.repeats, device, warmup=1)
     with torch.no_grad():
         for p, s in zip(params, saved):
             p.copy_(s)
             p.grad = None
-    before, after = (median(t[1:]) for t in times.values())
+    before, after = (median(timings.wall[k]) for k in opts)
     step = median(v.times)
     lines.append(
         f"optimizer step ({sum(p.numel() for p in params) / 1e6:.1f} M params): for-loop {before * 1e3:.1f} ms -> "

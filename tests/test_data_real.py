@@ -174,6 +174,20 @@ def test_paper_defaults_voxelise(tmp_path: Path) -> None:
     assert dm.cache.rgb_shape == (2, H, W, 3)
 
 
+def test_preprocessor_given_as_an_object_like_the_other_sources(tmp_path: Path) -> None:
+    rec = make_folder(tmp_path / "rec", episodes=1, frames=2)
+    pre = PointCloudPreprocessor(max_depth=1.5, num_random=None, voxel_size=0.02)
+    dm = RealRobotDataModule(str(rec), preprocessor=pre, num_workers=0, image_size=None, val_fraction=0.0)
+    assert dm.preprocessor is pre and dm.cache_params()["preprocess"] == pre.params()
+    dm.prepare_data()
+    dm.setup()
+    pts = dm.cache.frame(0, 0)["points"]
+    keys = np.floor(pts / 0.02 + 1e-3).astype(np.int64)
+    assert len(np.unique(keys, axis=0)) >= len(pts) - 2  # the object's 2 cm voxels, not the default 1 cm
+    with pytest.raises(ValueError, match=r"either as preprocessor or as \['voxel_size'\], not both"):
+        RealRobotDataModule(str(rec), preprocessor=pre, voxel_size=0.005)
+
+
 def test_converter_roundtrip_and_h5_equivalence(tmp_path: Path) -> None:
     rec = make_folder(tmp_path / "rec")
     before = tree_hash(rec)

@@ -221,6 +221,11 @@ def _config_preprocessor(config: str) -> Any:
     for path in config_chain(config):
         doc = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
         args.update(((doc.get("data") or {}).get("init_args")) or {})
+    spec = args.get("preprocessor")
+    if isinstance(spec, dict):  # a class_path block, as the other sources take it
+        from fourierpc.geometry import PointCloudPreprocessor
+
+        return PointCloudPreprocessor(**(spec.get("init_args") or {}))
     return default_preprocessor(**args)
 
 

@@ -12,7 +12,7 @@ import lightning.pytorch as pl
 import torch
 from torch import Tensor, nn
 
-from fourierpc.policy.core import POLICY_ARGS, Policy, default_goal_encoder
+from fourierpc.policy.core import Policy, default_goal_encoder
 from fourierpc.types import Observation
 
 __all__ = ["DiffusionPolicy"]
@@ -31,38 +31,6 @@ class DiffusionPolicy(pl.LightningModule):
         goal_encoder: Goal encoder; ``None``: [`SentenceGoalEncoder`][fourierpc.goals.SentenceGoalEncoder]
             (offline). The paper uses [`CLIPGoalEncoder`][fourierpc.goals.CLIPGoalEncoder].
         action_dim: Action dimension (linked from the datamodule by the CLI).
-        proprio_dim: Proprioception dimension (linked; 0: none).
-        target_dim: Target-vector dimension (linked; 0: none).
-        horizon: Action chunk length (linked; 10 ManiSkill, 20 RoboCasa).
-        history: Observation history length (linked).
-        embed_dim: Transformer width.
-        num_blocks: Transformer blocks.
-        num_heads: Attention heads.
-        attn_dropout: Attention dropout.
-        resid_dropout: Residual dropout.
-        mlp_dropout: MLP dropout.
-        attention: ``"causal"`` (decoder-only; keys/values of the observation reused across steps),
-            ``"prefix"`` or ``"full"``.
-        sigma_data: EDM ``sigma_data``.
-        sigma_min: EDM ``sigma_min``.
-        sigma_max: EDM ``sigma_max``.
-        noise_distribution: Training noise-level distribution (``"exponential"``, ``"lognormal"``, ``"uniform"``).
-        p_mean: Mean of ``ln sigma`` for ``"lognormal"`` (EDM's -1.2; larger values train more at high noise,
-            where the policy learns to predict actions from its conditioning).
-        p_std: Standard deviation of ``ln sigma`` for ``"lognormal"``.
-        num_steps: Denoising steps when sampling.
-        sampler: ``"ddim"``, ``"euler"`` or ``"heun"``.
-        action_steps: Actions executed per chunk by ``select_action`` (``None``: all ``horizon``).
-        temporal_ensemble: ``None`` (off) or ACT's ensembling weight ``m`` (see [`Policy`][fourierpc.policy.Policy]).
-        cache_kv: Reuse the observation keys/values across denoising steps.
-        proprio_fourier: Map the raw proprioception with the paper's Fourier features too (beside the
-            standardised values) before the proprio token.
-        ego_frame: Proprio indices of the end effector's ``x, y, z``: the cloud is expressed relative to it
-            (``None``: world frame). See [`Policy`][fourierpc.policy.Policy].
-        ego_target_dims: Leading ``obs.target`` coordinates made relative to the end effector too.
-        ego_yaw: Proprio indices of ``cos`` and ``sin`` of the end effector's yaw: the ego frame turns with it
-            (cloud, target positions and the first two action dimensions). See [`Policy`][fourierpc.policy.Policy].
-        ego_target_yaw_dim: The ``obs.target`` coordinate holding a yaw to express relative to the end effector.
         lr: AdamW learning rate.
         betas: AdamW betas.
         weight_decay: AdamW weight decay (on weight matrices; not on biases, norms, embeddings).
@@ -70,6 +38,14 @@ class DiffusionPolicy(pl.LightningModule):
         warmup_steps: Linear warm-up steps of the learning rate.
         ema_decay: Decay of the weights' exponential moving average.
         val_seed: Seed of validation's noise (validation metrics are reproducible).
+        **policy_kwargs: The policy's hyper-parameters, declared once, in [`Policy`][fourierpc.policy.Policy]:
+            ``proprio_dim``, ``target_dim``, ``horizon`` and ``history`` (linked from the datamodule by the
+            CLI), the transformer (``embed_dim``, ``num_blocks``, ``num_heads``, the dropouts, ``attention``),
+            EDM (``sigma_data``, ``sigma_min``, ``sigma_max``, ``noise_distribution``, ``p_mean``, ``p_std``),
+            sampling (``num_steps``, ``sampler``, ``action_steps``, ``temporal_ensemble``, ``cache_kv``) and
+            the inputs (``proprio_fourier``, ``ego_frame``, ``ego_target_dims``, ``ego_yaw``,
+            ``ego_target_yaw_dim``). The CLI lists and links them as ``model.init_args.<name>``; checkpoints
+            store them flat, as before.
     """
 
     def __init__(
@@ -77,33 +53,6 @@ class DiffusionPolicy(pl.LightningModule):
         encoder: nn.Module,
         goal_encoder: nn.Module | None = None,
         action_dim: int = 0,
-        proprio_dim: int = 0,
-        target_dim: int = 0,
-        horizon: int = 10,
-        history: int = 1,
-        embed_dim: int = 256,
-        num_blocks: int = 4,
-        num_heads: int = 4,
-        attn_dropout: float = 0.3,
-        resid_dropout: float = 0.1,
-        mlp_dropout: float = 0.1,
-        attention: str = "causal",
-        sigma_data: float = 0.5,
-        sigma_min: float = 0.001,
-        sigma_max: float = 80.0,
-        noise_distribution: str = "exponential",
-        p_mean: float = -1.2,
-        p_std: float = 1.2,
-        num_steps: int = 10,
-        sampler: str = "ddim",
-        action_steps: int | None = None,
-        temporal_ensemble: float | None = None,
-        cache_kv: bool = True,
-        proprio_fourier: bool = False,
-        ego_frame: list[int] | None = None,
-        ego_target_dims: int = 0,
-        ego_yaw: list[int] | None = None,
-        ego_target_yaw_dim: int | None = None,
         lr: float = 1e-4,
         betas: tuple[float, float] = (0.9, 0.9),
         weight_decay: float = 0.05,
@@ -111,6 +60,7 @@ class DiffusionPolicy(pl.LightningModule):
         warmup_steps: int = 0,
         ema_decay: float = 0.995,
         val_seed: int = 0,
+        **policy_kwargs: Any,
     ) -> None:
         super().__init__()
         with warnings.catch_warnings():
@@ -124,8 +74,7 @@ class DiffusionPolicy(pl.LightningModule):
             raise ValueError(f"DiffusionPolicy: ema_decay must be in [0, 1), got {ema_decay}")
         if goal_encoder is None:
             goal_encoder = default_goal_encoder()
-        args = {k: self.hparams[k] for k in POLICY_ARGS}
-        self.model = Policy(encoder, goal_encoder, **args)
+        self.model = Policy(encoder, goal_encoder, action_dim=action_dim, **policy_kwargs)
         self.ema_model = copy.deepcopy(self.model).requires_grad_(False)
 
     # ------------------------------------------------------------------ setup / EMA

@@ -16,7 +16,7 @@ from fourierpc.data.episode import Episode, EpisodeWriter
 from fourierpc.geometry import EmptyCloudError, PointCloudPreprocessor, depth_to_points
 from fourierpc.integrations.real.check import check_episode
 from fourierpc.integrations.real.format import REAL_FORMAT, EpisodeSource, RecordingError
-from fourierpc.integrations.real.preprocess import _depth_metres, _resize, preprocess_frame
+from fourierpc.integrations.real.preprocess import PREPROCESS_DEFAULTS, _depth_metres, _resize, preprocess_frame
 from fourierpc.integrations.real.recording import open_recording
 
 __all__ = ["RealRobotDataModule"]
@@ -34,6 +34,9 @@ class RealRobotDataModule(BaseDataModule):
         cache_dir: Episode cache folder (default: ``<recording_dir>.cache`` beside the (first) recording; the
             recording itself is never written to).
         cameras: Cameras to use (default: all, in the recording's order).
+        preprocessor: The point-cloud preprocessing, as every other source takes it; ``None`` builds it from
+            the six arguments below (``max_depth`` ... ``voxel_size``), which must then stay at their
+            defaults when it is given.
         max_depth: Drop points farther than this camera depth (m).
         crop_min: Workspace box lower corner (m, world frame), or ``None``.
         crop_max: Workspace box upper corner (m, world frame), or ``None``.
@@ -61,6 +64,7 @@ class RealRobotDataModule(BaseDataModule):
         source_format: str | None = None,
         cache_dir: str | None = None,
         cameras: list[str] | None = None,
+        preprocessor: PointCloudPreprocessor | None = None,
         max_depth: float | None = 2.0,
         crop_min: list[float] | None = None,
         crop_max: list[float] | None = None,
@@ -91,7 +95,7 @@ class RealRobotDataModule(BaseDataModule):
             **kwargs,
         )
         self.recording_dir = str(recording)  # the first source (cache location, messages)
-        self.preprocessor = PointCloudPreprocessor(
+        flat = dict(
             max_depth=max_depth,
             crop_min=crop_min,
             crop_max=crop_max,
@@ -99,6 +103,13 @@ class RealRobotDataModule(BaseDataModule):
             num_random=num_random,
             voxel_size=voxel_size,
         )
+        if preprocessor is not None:
+            both = sorted(k for k, v in flat.items() if v != PREPROCESS_DEFAULTS[k])
+            if both:
+                raise ValueError(
+                    f"RealRobotDataModule: give the preprocessing either as preprocessor or as {both}, not both"
+                )
+        self.preprocessor = preprocessor if preprocessor is not None else PointCloudPreprocessor(**flat)
         self.camera_names = list(cameras) if cameras else None
         self.skip_empty = skip_empty
         self.use_rgb = use_rgb
