@@ -282,3 +282,18 @@ def test_real_preprocess_defaults_match_the_datamodule_signature() -> None:
 
     params = inspect.signature(RealRobotDataModule.__init__).parameters
     assert {k: params[k].default for k in PREPROCESS_DEFAULTS} == PREPROCESS_DEFAULTS
+
+
+def test_old_module_entry_point_still_runs() -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-W", "always::DeprecationWarning", "-m", "fourierpc.sim.precision", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "python -m fourierpc.integrations.precision" in out.stdout
+    assert "moved to python -m fourierpc.integrations.precision" in out.stderr
