@@ -117,3 +117,13 @@ def test_checkpoint_dir_follows_default_root_dir(capsys):
     cfg = yaml.safe_load(capsys.readouterr().out)
     dirs = [cb["init_args"]["dirpath"] for cb in cfg["trainer"]["callbacks"] if "dirpath" in cb.get("init_args", {})]
     assert dirs and all(d == "runs/seed7/checkpoints" for d in dirs), dirs
+
+
+def test_history_and_memory_frame_are_linked_from_data_into_the_model(tmp_path):
+    cli = FourierCLI(
+        ["--config", "precision.yaml", "--data.init_args.history=2", "--data.init_args.memory_frame=true",
+         f"--trainer.default_root_dir={tmp_path}", "--trainer.callbacks=[]", "--trainer.logger=false"],
+        run=False,
+    )  # fmt: skip
+    assert cli.datamodule.history == 2 and cli.datamodule.memory_frame is True
+    assert cli.model.model.history == 2 and cli.model.model.memory_frame is True

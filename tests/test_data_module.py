@@ -300,3 +300,19 @@ def test_bounded_memory_on_a_larger_set(tmp_path: Path) -> None:
     tracemalloc.stop()
     assert count == n_eps * t * n
     assert peak < total_float32 / 6, f"peak {peak / 1e6:.1f} MB while reading {total_float32 / 1e6:.0f} MB"
+
+
+def test_memory_frame_puts_the_episodes_first_frame_first(tmp_path: Path) -> None:
+    dm = make_dm(tmp_path, horizon=2, history=3, memory_frame=True, val_fraction=0.0)
+    ds = dm.train_dataset
+    k = 0
+    for ep in range(dm.cache.num_episodes):
+        for t in range(dm.cache.episode_lengths[ep]):
+            s = ds[k]
+            k += 1
+            # frames 0, t-1, t (the toy cloud of frame f has 40 + f points)
+            want = [0, max(t - 1, 0), t]
+            assert [int(c.shape[0]) - 40 for c in s["points"]] == want, (ep, t)
+            assert s["proprio"].shape == (3, 3)
+    with pytest.raises(ValueError, match="memory_frame needs history >= 2"):
+        ToyDataModule(str(tmp_path / "cache"), history=1, memory_frame=True)

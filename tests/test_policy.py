@@ -376,3 +376,31 @@ def test_ego_yaw_turns_cloud_target_and_actions_consistently(tiny_batch) -> None
     assert pol.predict_action_chunk(obs, batch["goal"]).shape == (3, 4, 2)
     with pytest.raises(ValueError, match="ego_yaw must name 2 proprio entries"):
         _policy(proprio_dim=5, ego_yaw=[3, 4])
+
+
+def test_memory_frame_expresses_every_frame_in_the_current_ego_frame_and_is_kept(tiny_batch) -> None:  # noqa: ANN001
+    batch = tiny_batch(num=4, horizon=4, proprio_dim=5, history=2)  # frames [memory, current] per sample
+    yaw = torch.tensor([0.3, -1.0, 2.0, 0.5, 1.1, -0.2, 0.0, 0.7])
+    proprio = torch.cat([batch["obs"].proprio[:, :3], torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]], -1)
+    obs = batch["obs"].replace(proprio=proprio)
+    kw = dict(proprio_dim=5, history=2, ego_frame=[0, 1, 2], ego_yaw=[3, 4])
+    mem, plain = _policy(memory_frame=True, **kw), _policy(**kw)
+    got, own = mem.to_ego_frame(obs), plain.to_ego_frame(obs)
+    # the current frames are the same either way; the memory frames use the current frame's pose
+    torch.testing.assert_close(got.points[1::2], own.points[1::2])
+    cur = proprio[1::2]
+    rel = obs.points[0::2] - cur[:, None, :3]
+    c, s = cur[:, 3:4], cur[:, 4:5]
+    torch.testing.assert_close(got.points[0::2, :, 0], c * rel[..., 0] + s * rel[..., 1])
+    torch.testing.assert_close(got.points[0::2, :, 1], -s * rel[..., 0] + c * rel[..., 1])
+    assert not torch.allclose(got.points[0::2], own.points[0::2])
+    # select_action keeps the episode's first frame first, and the latest frame second
+    first, second, third = obs[torch.tensor([0])], obs[torch.tensor([1])], obs[torch.tensor([3])]
+    mem.eval().reset(seed=0)
+    for o in (first, second, third):
+        mem.select_action(o, GOALS[0])
+    assert mem._frames[0] is first and mem._frames[1] is third
+    mem.reset()
+    assert mem._frames == []
+    with pytest.raises(ValueError, match="memory_frame needs history >= 2"):
+        _policy(proprio_dim=5, memory_frame=True)

@@ -264,7 +264,7 @@ def _cli_class() -> type:
 
         def add_arguments_to_parser(self, parser) -> None:  # noqa: ANN001
             """Link what the data defines (action and proprio sizes, horizon) into the model."""
-            for key in ("horizon", "history"):
+            for key in ("horizon", "history", "memory_frame"):
                 parser.link_arguments(f"data.init_args.{key}", f"model.init_args.{key}", apply_on="parse")
             for key in ("action_dim", "proprio_dim", "target_dim"):
                 parser.link_arguments(f"data.{key}", f"model.init_args.{key}", apply_on="instantiate")

@@ -51,6 +51,9 @@ class BaseDataModule(pl.LightningDataModule):
         max_points: Random subsample size for larger clouds.
         pin_memory: ``DataLoader`` pinned memory.
         persistent_workers: Keep workers alive between epochs (ignored with ``num_workers=0``).
+        memory_frame: Make the first of the ``history`` frames the episode's first (frames ``0,
+            t-history+2 .. t``): a memory of the scene before the robot occluded it. Needs ``history >= 2``;
+            linked into the model's ``memory_frame`` by the CLI.
 
     Attributes:
         cache_memory_mb: Per-process budget (MB) of decoded episodes the cache reader keeps after first
@@ -74,10 +77,13 @@ class BaseDataModule(pl.LightningDataModule):
         max_points: int | None = None,
         pin_memory: bool = False,
         persistent_workers: bool = True,
+        memory_frame: bool = False,
     ) -> None:
         super().__init__()
         if horizon < 1 or history < 1:
             raise ValueError(f"horizon and history must be >= 1, got horizon={horizon}, history={history}")
+        if memory_frame and history < 2:
+            raise ValueError(f"memory_frame needs history >= 2 (the memory plus the current frame), got {history}")
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if not 0.0 <= val_fraction < 1.0:
@@ -85,6 +91,7 @@ class BaseDataModule(pl.LightningDataModule):
         self.cache_dir = str(cache_dir)
         self.horizon = horizon
         self.history = history
+        self.memory_frame = bool(memory_frame)
         self.batch_size = batch_size
         self.num_workers = num_workers
         self.val_fraction = val_fraction
@@ -214,7 +221,13 @@ class BaseDataModule(pl.LightningDataModule):
                 )
         self.cache = cache
         self.train_episodes, self.val_episodes = split_episodes(cache.num_episodes, self.val_fraction, self.split_seed)
-        kwargs = dict(horizon=self.horizon, history=self.history, max_points=self.max_points, seed=self.split_seed)
+        kwargs = dict(
+            horizon=self.horizon,
+            history=self.history,
+            max_points=self.max_points,
+            seed=self.split_seed,
+            memory_frame=self.memory_frame,
+        )
         self.train_dataset = EpisodeDataset(cache, self.train_episodes, **kwargs)
         self.val_dataset = EpisodeDataset(cache, self.val_episodes, **kwargs) if self.val_episodes else None
         self._stats = None

@@ -119,7 +119,8 @@ class EpisodeDataset(Dataset):
     """Samples of an episode cache: one per frame of the chosen episodes.
 
     Sample ``k`` is frame ``t`` of an episode: observation frames ``t-history+1 .. t`` (clamped at 0) and
-    actions ``t .. t+horizon-1`` (the last action repeats past the episode's end).
+    actions ``t .. t+horizon-1`` (the last action repeats past the episode's end). With ``memory_frame``
+    the first of the ``history`` frames is the episode's first frame instead (frames ``0, t-history+2 .. t``).
 
     Args:
         cache: The cache (or its path; opened lazily per process).
@@ -129,6 +130,8 @@ class EpisodeDataset(Dataset):
         max_points: Random subsample size for larger clouds (``None`` keeps all points).
         seed: Seed of the subsampling (each sample draws from a generator seeded by ``seed``, episode and
             frame, so a sample is the same in every worker and epoch).
+        memory_frame: Make the first observation frame the episode's first (a memory of the scene as it
+            was before the robot moved into it); needs ``history >= 2``.
     """
 
     def __init__(
@@ -139,9 +142,12 @@ class EpisodeDataset(Dataset):
         history: int = 1,
         max_points: int | None = None,
         seed: int = 0,
+        memory_frame: bool = False,
     ) -> None:
         if horizon < 1 or history < 1:
             raise ValueError(f"horizon and history must be >= 1, got horizon={horizon}, history={history}")
+        if memory_frame and history < 2:
+            raise ValueError(f"memory_frame needs history >= 2 (the memory plus the current frame), got {history}")
         if max_points is not None and max_points < 1:
             raise ValueError(f"max_points must be >= 1 or None, got {max_points}")
         self.cache = cache if isinstance(cache, EpisodeCache) else EpisodeCache(cache)
@@ -150,6 +156,7 @@ class EpisodeDataset(Dataset):
         self.history = history
         self.max_points = max_points
         self.seed = seed
+        self.memory_frame = bool(memory_frame)
         lengths = np.asarray(self.cache.episode_lengths, dtype=np.int64)[self.episodes]
         self._starts = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
         self._actions: dict[int, np.ndarray] = {}
@@ -175,7 +182,10 @@ class EpisodeDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         ep, t = self.locate(index)
-        frames = [self.cache.frame(ep, max(t - k, 0)) for k in range(self.history - 1, -1, -1)]
+        indices = [max(t - k, 0) for k in range(self.history - 1, -1, -1)]
+        if self.memory_frame:
+            indices[0] = 0
+        frames = [self.cache.frame(ep, i) for i in indices]
         points = []
         for k, f in enumerate(frames):
             p = f["points"]

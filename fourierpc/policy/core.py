@@ -24,6 +24,7 @@ POLICY_ARGS = (
     "ego_target_dims",
     "ego_yaw",
     "ego_target_yaw_dim",
+    "memory_frame",
     "target_dim",
     "horizon",
     "history",
@@ -114,6 +115,11 @@ class Policy(nn.Module):
             effector is then read off the points directly. ``None``: the axes stay the world's.
         ego_target_yaw_dim: With ``ego_yaw``, the ``obs.target`` coordinate that holds a yaw angle (radians)
             to express relative to the end effector's (``None``: none).
+        memory_frame: The first of the ``history`` frames is the episode's first observation (a memory of
+            the scene before the end effector moved over it and occluded it; the datamodule's
+            ``memory_frame`` samples it so, and ``select_action`` keeps it). Needs ``history >= 2``. With
+            ``ego_frame``, every frame is expressed in the end effector's frame at the *current* (last)
+            frame, so the remembered scene lines up with the current one.
     """
 
     def __init__(
@@ -148,6 +154,7 @@ class Policy(nn.Module):
         ego_target_dims: int = 0,
         ego_yaw: Sequence[int] | None = None,
         ego_target_yaw_dim: int | None = None,
+        memory_frame: bool = False,
     ) -> None:
         super().__init__()
         if action_dim < 1:
@@ -156,6 +163,10 @@ class Policy(nn.Module):
             )
         if history < 1 or horizon < 1:
             raise ValueError(f"Policy: need horizon >= 1 and history >= 1, got {horizon}, {history}")
+        if memory_frame and history < 2:
+            raise ValueError(
+                f"Policy: memory_frame needs history >= 2 (the memory plus the current frame), got {history}"
+            )
         for name in ("token_dim", "num_tokens"):
             if not hasattr(encoder, name):
                 raise TypeError(f"Policy: encoder {type(encoder).__name__} lacks the attribute {name!r}")
@@ -202,6 +213,7 @@ class Policy(nn.Module):
         self.target_dim = target_dim
         self.horizon = horizon
         self.history = history
+        self.memory_frame = bool(memory_frame)
         self.num_steps = num_steps
         self.sampler = sampler
         self.action_steps = action_steps if action_steps is not None else horizon
@@ -330,14 +342,18 @@ class Policy(nn.Module):
         if obs.proprio is None or obs.proprio.shape[-1] != self.proprio_dim:
             got = None if obs.proprio is None else tuple(obs.proprio.shape)
             raise ValueError(f"Policy: ego_frame needs obs.proprio [B*T, {self.proprio_dim}], got {got}")
-        origin = obs.proprio[:, self.ego_frame].to(obs.points.dtype)
+        pose = obs.proprio
+        if self.memory_frame:  # every frame in the end effector's frame at the current (last) frame
+            t = self.history
+            pose = pose.reshape(-1, t, pose.shape[-1])[:, -1:].expand(-1, t, -1).reshape(-1, pose.shape[-1])
+        origin = pose[:, self.ego_frame].to(obs.points.dtype)
         points = obs.points - origin[:, None, :]
         target = None if obs.target is None else obs.target.clone()
         k = self.ego_target_dims
         if k and target is not None:
             target[:, :k] = target[:, :k] - origin[:, :k].to(target.dtype)
         if self.ego_yaw is not None:
-            cos, sin = self._yaw(obs.proprio)
+            cos, sin = self._yaw(pose)
             points = _rotate_xy(points, cos[:, None], -sin[:, None])
             if target is not None and k >= 2:
                 target[:, :2] = _rotate_xy(target[:, :2], cos, -sin)
@@ -499,6 +515,8 @@ class Policy(nn.Module):
             return obs
         if not self._frames:
             self._frames = [obs] * t
+        elif self.memory_frame:  # the episode's first frame stays first
+            self._frames = [self._frames[0], *self._frames[2:], obs]
         else:
             self._frames = [*self._frames[1:], obs]
         b = obs.batch_size
