@@ -39,8 +39,8 @@ class DiffusionPolicy(pl.LightningModule):
         ema_decay: Decay of the weights' exponential moving average.
         val_seed: Seed of validation's noise (validation metrics are reproducible).
         **policy_kwargs: The policy's hyper-parameters, declared once, in [`Policy`][fourierpc.policy.Policy]:
-            ``proprio_dim``, ``target_dim``, ``horizon`` and ``history`` (linked from the datamodule by the
-            CLI), the transformer (``embed_dim``, ``num_blocks``, ``num_heads``, the dropouts, ``attention``),
+            ``proprio_dim``, ``target_dim``, ``horizon``, ``history`` and ``memory_frame`` (linked from the
+            datamodule by the CLI), the transformer (``embed_dim``, ``num_blocks``, ``num_heads``, the dropouts, ``attention``),
             EDM (``sigma_data``, ``sigma_min``, ``sigma_max``, ``noise_distribution``, ``p_mean``, ``p_std``),
             sampling (``num_steps``, ``sampler``, ``action_steps``, ``temporal_ensemble``, ``cache_kv``) and
             the inputs (``proprio_fourier``, ``ego_frame``, ``ego_target_dims``, ``ego_yaw``,
