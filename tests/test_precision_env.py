@@ -83,6 +83,43 @@ def test_rendered_depth_lies_on_box_surfaces(env: PrecisionEnv) -> None:
     assert {len(env.scene_boxes()) - 2, len(env.scene_boxes()) - 1} <= set(seen.tolist())
 
 
+def test_pixel_jitter_moves_the_sampling_grid_and_points_stay_on_surfaces() -> None:
+    cfg = PrecisionConfig()
+    pre = PointCloudPreprocessor(
+        max_depth=cfg.max_depth, crop_min=cfg.crop_low, crop_max=cfg.crop_high, table_height=0.0,
+        table_margin=cfg.table_margin, num_random=None, voxel_size=None,
+    )  # fmt: skip
+    env = PrecisionEnv(cfg, preprocessor=pre, pixel_jitter=0.5)
+    first = env.reset(seed=5).points[0].double().numpy()
+    grids = []
+    for _ in range(3):
+        obs = env.step(np.array([0.005, 0.0, -0.005, 0.02]))[0]
+        k = env._k_t.double().numpy()  # the shifted intrinsics of this frame
+        shift = k[:, :2, 2] - env.intrinsics[:, :2, 2]
+        assert np.all(np.abs(shift) <= 0.5) and np.abs(shift).max() > 1e-3
+        grids.append(shift)
+        pts = obs.points[0].double().numpy()
+        sd = env.scene_boxes().signed_distance(pts)
+        assert np.abs(sd).min(axis=1).max() < 3e-5  # the unprojection used the same shifted grid
+        # an independent unprojection through the grid render_depth drew (a new one) lies on the surfaces too
+        depth = env.render_depth().astype(np.float64)
+        ref = _filter(_unproject(depth, env._k_t.double().numpy(), env.cam2world), cfg)
+        assert ref.shape[0] > 0.9 * pts.shape[0]
+        assert np.abs(env.scene_boxes().signed_distance(ref)).min(axis=1).max() < 3e-5
+    assert not np.allclose(grids[0], grids[1])
+    # same episode seed, same grids (episodes stay reproducible)
+    again = PrecisionEnv(cfg, preprocessor=pre, pixel_jitter=0.5)
+    np.testing.assert_array_equal(again.reset(seed=5).points[0].double().numpy(), first)
+    # a vanishing jitter renders what the fixed grid renders
+    fixed, tiny = PrecisionEnv(seed=0), PrecisionEnv(seed=0, pixel_jitter=1e-7)
+    fixed.reset(seed=5), tiny.reset(seed=5)
+    for e in (fixed, tiny):
+        e.step(np.array([0.01, 0.0, -0.005, 0.02]))
+    assert np.abs(fixed.render_depth() - tiny.render_depth()).max() < 1e-6
+    with pytest.raises(ValueError, match="pixel_jitter"):
+        PrecisionConfig(pixel_jitter=0.7)
+
+
 def test_camera_rays_have_unit_camera_z() -> None:
     k = intrinsics_from_fov(8, 6, 60.0)[None]
     c2w = look_at((1.0, 0.5, 1.0), (0.0, 0.0, 0.0))[None]

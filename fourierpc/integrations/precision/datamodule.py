@@ -162,6 +162,8 @@ class PrecisionDataModule(BaseDataModule):
         """The stamp: source, version, env config, preprocessing, expert, number of demos and seed."""
         env = self.env_config.to_dict()
         env.pop("observe_target", None)  # what the policy reads, not what the cache holds
+        if not env.get("pixel_jitter"):
+            env.pop("pixel_jitter", None)  # caches written before the field existed stay valid
         return normalize_params(
             {
                 "source": "precision",

@@ -165,6 +165,8 @@ class PrecisionEnv:
         self.steps = 0
         self._static_depth: torch.Tensor | None = None
         self._static_boxes: Boxes | None = None
+        self._table_boxes: Boxes | None = None
+        self._fixture_boxes: Boxes | None = None
 
     # ----- protocol -----
     def reset(self, seed: int | None = None, goal_index: int | None = None) -> Observation:
@@ -187,7 +189,8 @@ class PrecisionEnv:
         self.state = PegState(*self.scene.start_tip, self.scene.start_yaw)
         self.steps = 0
         self._generator.manual_seed(self.episode_seed)
-        self._static_boxes = Boxes.concat([table_boxes(), fixture_boxes(self.config, self.scene)])
+        self._table_boxes, self._fixture_boxes = table_boxes(), fixture_boxes(self.config, self.scene)
+        self._static_boxes = Boxes.concat([self._table_boxes, self._fixture_boxes])
         with torch_threads(self.num_threads):
             self._static_depth = raycast_boxes(self._origins, self._dirs, self._static_boxes)[0]
             return self._observe()
@@ -309,10 +312,28 @@ class PrecisionEnv:
             return self._depth().numpy()
 
     def _depth(self) -> torch.Tensor:
-        if self._static_depth is None:
+        if self._static_depth is None or self._table_boxes is None or self._fixture_boxes is None:
             raise RuntimeError("PrecisionEnv: call reset() before rendering")
         boxes = self.moving_boxes()
         size = self.config.image_size
+        if self.config.pixel_jitter > 0:  # a shifted pixel grid per camera: cast every box through it
+            jitter = self.config.pixel_jitter
+            shift = (torch.rand(len(self.config.camera_eyes), 2, generator=self._generator) * 2 - 1) * jitter
+            k = self.intrinsics.copy()
+            k[:, 0, 2] -= shift[:, 0].double().numpy()  # rays through u + 0.5 + du <=> principal point cx - du
+            k[:, 1, 2] -= shift[:, 1].double().numpy()
+            self._k_t = torch.as_tensor(k, dtype=torch.float32)
+            origins, dirs = camera_rays(k, self.cam2world, size, size)
+            depth = raycast_boxes(origins, dirs, self._table_boxes)[0]  # one slab through every pixel ...
+            for group in (
+                self._fixture_boxes,
+                boxes,
+            ):  # ... the fixture and the moving boxes only where they can be seen
+                idx = pixel_window_indices(group, k, self.cam2world, size, size)
+                if idx.numel():
+                    depth[idx] = torch.minimum(depth[idx], raycast_boxes(origins[idx], dirs[idx], group)[0])
+            depth = torch.where(torch.isfinite(depth), depth, torch.zeros_like(depth))
+            return depth.reshape(len(self.config.camera_eyes), size, size)
         idx = pixel_window_indices(boxes, self.intrinsics, self.cam2world, size, size)
         depth = self._static_depth.clone()
         if idx.numel():

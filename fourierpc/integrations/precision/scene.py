@@ -70,6 +70,10 @@ class PrecisionConfig:
         observe_target: Also observe the goal slot's true pose as ``obs.target`` ``[x, y, fixture yaw]``
             (privileged state, for the oracle of ``precision_oracle.yaml``; see
             [`Scene.goal_target`][fourierpc.integrations.precision.Scene.goal_target]).
+        pixel_jitter: Sub-pixel dithering of the depth cameras: every frame, each camera's pixel grid is
+            shifted by an offset drawn uniformly from ``[-pixel_jitter, pixel_jitter]`` pixels in both image
+            axes (the unprojection uses the same shifted grid, so points stay exact). 0: the fixed grid, so a
+            static scene is sampled at the same surface points every frame.
     """
 
     clearance: float = 0.004
@@ -105,6 +109,7 @@ class PrecisionConfig:
     crop_high: tuple[float, float, float] = (0.35, 0.35, 0.40)
     table_margin: float = 0.005
     observe_target: bool = False
+    pixel_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         # Normalise sequences to tuples so configs built from YAML/JSON lists compare and hash equal.
@@ -126,6 +131,8 @@ class PrecisionConfig:
             problems.append(f"peg_length ({self.peg_length}) must exceed slot_depth ({self.slot_depth})")
         if min(self.peg_size, self.fixture_wall, self.max_step, self.max_yaw_step, self.voxel_size) <= 0:
             problems.append("peg_size, fixture_wall, max_step, max_yaw_step and voxel_size must be positive")
+        if not 0.0 <= self.pixel_jitter <= 0.5:
+            problems.append(f"pixel_jitter must be in [0, 0.5] pixels, got {self.pixel_jitter}")
         if self.slot_spacing[0] <= self.max_step or self.slot_spacing[1] < self.slot_spacing[0]:
             problems.append(f"slot_spacing must be a range (lo, hi) with lo > max_step, got {self.slot_spacing}")
         if self.fixture_wall <= self.max_step:
