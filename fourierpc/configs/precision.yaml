@@ -1,11 +1,12 @@
 # Built-in precision task (peg into a 4 mm-clearance slot): PointPatch + Fourier features, EDM policy, rollouts. README's main job.
 # The recipe is the one the learning-curve study measured (docs: guide/learning.md): the cloud in the end
 # effector's frame (ego_frame, ego_yaw), Fourier-mapped proprioception, DART-style demonstrations (the
-# data's default), no dropout, log-normal noise levels, lr 1e-3 with warm-up, 500 demos, a fixed step budget.
+# data's default), no dropout, log-normal noise levels, lr 1e-3 with warm-up, 500 demos, batch 64, cameras
+# dithered by half a pixel per frame, a fixed step budget.
 seed_everything: 0
 trainer:
   max_epochs: -1
-  max_steps: 5000          # make demo: 14 min 47 s on a free 2-core CPU, 70 s of it the demos (docs: learning.md)
+  max_steps: 2500          # at batch 64 (docs: learning.md, "Sixth round": the measured make demo time and success)
   default_root_dir: runs/precision
   accelerator: auto
   devices: 1
@@ -71,7 +72,9 @@ data:
     clearance: 0.004
     horizon: 10
     history: 1
-    batch_size: 32
+    batch_size: 64           # learns in 2,000 steps what batch 32 learns in about 6,000 (run AD in learning.md)
+    env_overrides:
+      pixel_jitter: 0.5      # sub-pixel dithering of the cameras' grid every frame: 41/50 against 32/50 (runs AJ, AD)
     num_workers: 2
     train_transform:
       class_path: VariableJitter

@@ -10,3 +10,7 @@ model:
 data:
   init_args:
     observe_target: true
+    batch_size: 32           # as measured (run AF in learning.md: 50/50 from 1,000 steps)
+    env_overrides: null      # the oracle reads no cloud: no camera dithering
+trainer:
+  max_steps: 5000
