@@ -6,7 +6,7 @@
 seed_everything: 0
 trainer:
   max_epochs: -1
-  max_steps: 2500          # at batch 64 (docs: learning.md, "Sixth round": the measured make demo time and success)
+  max_steps: 2000          # at batch 64: make demo 14 min on a free 2-core CPU (docs: learning.md, "Sixth round")
   default_root_dir: runs/precision
   accelerator: auto
   devices: 1
