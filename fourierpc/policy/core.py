@@ -9,47 +9,12 @@ from torch import Tensor, nn
 
 from fourierpc.diffusion import EDM, SAMPLERS, TransformerDenoiser
 from fourierpc.features.fourier import FourierFeatures
+from fourierpc.policy.args import POLICY_ARGS
 from fourierpc.policy.normalize import MinMaxNormalizer, StandardNormalizer
 from fourierpc.policy.parts import ConcatEncoders, default_goal_encoder  # noqa: F401  (their old import path)
 from fourierpc.types import Observation
 
 __all__ = ["POLICY_ARGS", "Policy"]
-
-
-POLICY_ARGS = (
-    "action_dim",
-    "proprio_dim",
-    "proprio_fourier",
-    "ego_frame",
-    "ego_target_dims",
-    "ego_yaw",
-    "ego_target_yaw_dim",
-    "memory_frame",
-    "target_dim",
-    "horizon",
-    "history",
-    "embed_dim",
-    "num_blocks",
-    "num_heads",
-    "attn_dropout",
-    "resid_dropout",
-    "mlp_dropout",
-    "attention",
-    "sigma_data",
-    "sigma_min",
-    "sigma_max",
-    "noise_distribution",
-    "p_mean",
-    "p_std",
-    "num_steps",
-    "sampler",
-    "action_steps",
-    "temporal_ensemble",
-    "cache_kv",
-)
-
-
-"""Hyper-parameters of ``DiffusionPolicy`` that are passed on to ``Policy``."""
 
 
 def _rotate_xy(xy: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
