@@ -192,7 +192,10 @@ class PrecisionEnv:
         self._table_boxes, self._fixture_boxes = table_boxes(), fixture_boxes(self.config, self.scene)
         self._static_boxes = Boxes.concat([self._table_boxes, self._fixture_boxes])
         with torch_threads(self.num_threads):
-            self._static_depth = raycast_boxes(self._origins, self._dirs, self._static_boxes)[0]
+            if self.config.pixel_jitter > 0:  # every frame casts the scene through its own grid (_depth)
+                self._static_depth = torch.empty(0)
+            else:
+                self._static_depth = raycast_boxes(self._origins, self._dirs, self._static_boxes)[0]
             return self._observe()
 
     def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
@@ -307,7 +310,10 @@ class PrecisionEnv:
         return Boxes.concat([self._static_boxes, self.moving_boxes()])
 
     def render_depth(self) -> np.ndarray:
-        """z-depth images of the current pose ``[V, H, W]`` float32 in metres (0 where a ray hits nothing)."""
+        """z-depth images of the current pose ``[V, H, W]`` float32 in metres (0 where a ray hits nothing).
+
+        With ``config.pixel_jitter`` each call draws a new sub-pixel grid (its intrinsics are then ``self._k_t``).
+        """
         with torch_threads(self.num_threads):
             return self._depth().numpy()
 
