@@ -192,10 +192,9 @@ class PrecisionEnv:
         self._table_boxes, self._fixture_boxes = table_boxes(), fixture_boxes(self.config, self.scene)
         self._static_boxes = Boxes.concat([self._table_boxes, self._fixture_boxes])
         with torch_threads(self.num_threads):
-            if self.config.pixel_jitter > 0:  # every frame casts the scene through its own grid (_depth)
-                self._static_depth = torch.empty(0)
-            else:
-                self._static_depth = raycast_boxes(self._origins, self._dirs, self._static_boxes)[0]
+            # With pixel_jitter every frame casts the scene through its own grid (_depth): nothing to cache.
+            jitter = self.config.pixel_jitter > 0
+            self._static_depth = None if jitter else raycast_boxes(self._origins, self._dirs, self._static_boxes)[0]
             return self._observe()
 
     def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
@@ -244,8 +243,8 @@ class PrecisionEnv:
         return self.status()
 
     def close(self) -> None:
-        """Nothing to release (kept for the protocol)."""
-        self._static_depth = None
+        """Nothing to release (kept for the protocol); rendering needs a new ``reset()``."""
+        self._static_depth = self._table_boxes = self._fixture_boxes = None
 
     # ----- privileged state and rendering -----
     def status(self) -> dict[str, Any]:
@@ -318,7 +317,7 @@ class PrecisionEnv:
             return self._depth().numpy()
 
     def _depth(self) -> torch.Tensor:
-        if self._static_depth is None or self._table_boxes is None or self._fixture_boxes is None:
+        if self._table_boxes is None or self._fixture_boxes is None:
             raise RuntimeError("PrecisionEnv: call reset() before rendering")
         boxes = self.moving_boxes()
         size = self.config.image_size
@@ -330,23 +329,24 @@ class PrecisionEnv:
             k[:, 1, 2] -= shift[:, 1].double().numpy()
             self._k_t = torch.as_tensor(k, dtype=torch.float32)
             origins, dirs = camera_rays(k, self.cam2world, size, size)
-            depth = raycast_boxes(origins, dirs, self._table_boxes)[0]  # one slab through every pixel ...
-            for group in (
-                self._fixture_boxes,
-                boxes,
-            ):  # ... the fixture and the moving boxes only where they can be seen
-                idx = pixel_window_indices(group, k, self.cam2world, size, size)
-                if idx.numel():
-                    depth[idx] = torch.minimum(depth[idx], raycast_boxes(origins[idx], dirs[idx], group)[0])
-            depth = torch.where(torch.isfinite(depth), depth, torch.zeros_like(depth))
-            return depth.reshape(len(self.config.camera_eyes), size, size)
-        idx = pixel_window_indices(boxes, self.intrinsics, self.cam2world, size, size)
-        depth = self._static_depth.clone()
-        if idx.numel():
-            moving = raycast_boxes(self._origins[idx], self._dirs[idx], boxes)[0]
-            depth[idx] = torch.minimum(depth[idx], moving)
+            depth = raycast_boxes(origins, dirs, self._table_boxes)[0]  # one slab through every pixel, then
+            for group in (self._fixture_boxes, boxes):  # the rest only where it can be seen
+                self._cast_visible(depth, group, k, origins, dirs)
+        else:  # the fixed grid: the static scene's depth was cast once at reset
+            assert self._static_depth is not None
+            depth = self._static_depth.clone()
+            self._cast_visible(depth, boxes, self.intrinsics, self._origins, self._dirs)
         depth = torch.where(torch.isfinite(depth), depth, torch.zeros_like(depth))
         return depth.reshape(len(self.config.camera_eyes), size, size)
+
+    def _cast_visible(
+        self, depth: torch.Tensor, boxes: Boxes, k: np.ndarray, origins: torch.Tensor, dirs: torch.Tensor
+    ) -> None:
+        """Lower ``depth`` in place to the hits of ``boxes``, casting only the pixels their image can cover."""
+        size = self.config.image_size
+        idx = pixel_window_indices(boxes, k, self.cam2world, size, size)
+        if idx.numel():
+            depth[idx] = torch.minimum(depth[idx], raycast_boxes(origins[idx], dirs[idx], boxes)[0])
 
     def _observe(self) -> Observation:
         points = self.preprocessor.from_depth(self._depth(), self._k_t, self._c2w_t, generator=self._generator)
