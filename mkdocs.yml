@@ -74,6 +74,8 @@ nav:
       - Benchmarks (ManiSkill3, RoboCasa, real robot): tutorials/06_benchmarks.ipynb
   - Benchmarks: benchmarks.md
   - Reproducing the paper: reproducing.md
+  - Experiments log:
+      - "The learning-curve study (runs A-AO)": experiments/log.md
   - Reference:
       - CLI: reference/cli.md
       - Configs: reference/configs.md

@@ -1,4 +1,4 @@
-"""Learning curves of precision-task policies: success and continuous errors against optimiser steps.
+r"""Learning curves of precision-task policies: success and continuous errors against optimiser steps.
 
 Every change to the recipe is judged on the same curve: EMA checkpoints saved every ``--every`` optimiser
 steps, each rolled out on the same fixed evaluation episodes (seeds ``--seed`` .. ``--seed + episodes - 1``,
@@ -8,17 +8,18 @@ chunk before re-planning; an inference-time setting, so one training gives a cur
 Four verbs (``probe`` correlates each checkpoint's denoiser estimate with the expert's actions per action
 dimension on validation frames, without rollouts: how much the policy has learned from its conditioning;
 ``study`` evaluates groups of runs, one per training seed, with and without Fourier features, at several
-slot clearances and reports the bootstrap IQM: ``study --ff runs/curves/ff_s0 runs/curves/ff_s1 --noff
-runs/curves/noff_s0 runs/curves/noff_s1 --clearances 2 4 8 16 --figure docs/figures/precision_study.html``)::
+slot clearances and reports through ``fourierpc.analysis``, the bootstrap IQM of ``fourierpc report``:
+``study --ff runs/curves/ff_s0 runs/curves/ff_s1 --noff runs/curves/noff_s0 runs/curves/noff_s1
+--clearances 2 4 8 16 --out runs/curves/study``)::
 
     # train: a shipped config (plus any CLI overrides after --), checkpoints every 500 steps
-    python benchmarks/learning_curve.py train --name default --config precision.yaml --max-steps 4000
-    python benchmarks/learning_curve.py train --name noff --config precision_noff.yaml --max-steps 4000 \\
+    python studies/learning_curve.py train --name default --config precision.yaml --max-steps 4000
+    python studies/learning_curve.py train --name noff --config precision_noff.yaml --max-steps 4000 \
         -- --model.init_args.lr=3e-4
     # evaluate every checkpoint of the runs on the fixed episodes, print the curves, write JSON + a figure
-    python benchmarks/learning_curve.py eval runs/curves/default runs/curves/noff --episodes 50 \\
+    python studies/learning_curve.py eval runs/curves/default runs/curves/noff --episodes 50 \
         --action-steps 10 4 --figure docs/figures/learning_curves.html
-    python benchmarks/learning_curve.py probe runs/curves/default --sigmas 80 2 0.5
+    python studies/learning_curve.py probe runs/curves/default --sigmas 80 2 0.5
 
 ``train`` runs ``fourierpc fit`` in a subprocess with the config's own settings, the shipped rollout
 callback removed (evaluation happens here, on checkpoints) and a ``ModelCheckpoint`` every ``--every``
@@ -29,6 +30,10 @@ two ``train`` commands at once with ``--threads 1`` (``OMP_NUM_THREADS=1``, ``nu
 ``<run>/curve/`` (skipped when present, so an interrupted evaluation resumes), prints a table per run
 (step, success, median final distance of the peg tip to the goal slot's centre in mm, median yaw error
 modulo 90 degrees) and, with ``--figure``, draws success and median distance against step (plotly HTML).
+
+``study`` writes the report of ``fourierpc.analysis.write_report`` to ``<out>/report.*`` (the same tables,
+JSON and charts as ``fourierpc report``) and the rollouts it was built from, relabelled by group and
+clearance, to ``<out>/rollouts/``.
 """
 
 from __future__ import annotations
@@ -216,97 +221,80 @@ def probe(args: argparse.Namespace) -> int:
     return 0
 
 
-def study(args: argparse.Namespace) -> int:
-    """Fourier features against Cartesian input over training seeds and slot clearances (bootstrap IQM).
+def study_documents(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Evaluate the study's runs and relabel their rollouts as ``fourierpc.analysis`` reads them.
 
-    Every run of ``--ff`` and ``--noff`` (one folder per training seed) is evaluated at checkpoint ``--step``
-    on the same fixed episodes at every ``--clearances`` value (the policy was trained at 4 mm; the slot is
-    re-made at each clearance). Prints, per clearance, each group's success per seed, the bootstrap IQM with
-    its 95 % interval over seeds and episodes (the paper's protocol, one checkpoint per seed) and the
-    quartiles of the final distance; writes a JSON of every number and, with ``--figure``, a plotly figure
-    (IQM with intervals against clearance; final-distance distributions at each clearance).
+    Every run of ``--ff`` and ``--noff`` is evaluated at checkpoint ``--step`` on the same fixed episodes at
+    every ``--clearances`` value (with ``evaluate_run``, so rollouts already on disk are reused). Each
+    rollout is then written again under ``<out>/rollouts/`` with the group as its ``method``
+    (``"<method>+FF"`` and ``"<method>"``, which ``fourierpc.analysis.report`` pairs) and every episode's
+    ``task`` set to the condition (``"clearance 4 mm"``); the run folder of the checkpoint is the training
+    seed. ``fourierpc report <out>/rollouts`` rebuilds the study's report from these files.
+
+    Args:
+        args: The ``study`` arguments.
+
+    Returns:
+        The rollout documents, as read back by ``fourierpc.analysis.load_rollout``.
     """
-    import json
+    from dataclasses import replace
 
-    import numpy as np
+    from fourierpc.analysis import load_rollout
+    from fourierpc.sim.results import read_results, write_results
 
-    from fourierpc.analysis.stats import bootstrap
-    from fourierpc.sim.results import read_results
-
-    groups = {"FF": [Path(r) for r in args.ff], "no FF": [Path(r) for r in args.noff]}
-    table: dict[str, Any] = {"step": args.step, "episodes": args.episodes, "seed": args.seed, "conditions": []}
+    groups = {f"{args.method}+FF": [Path(r) for r in args.ff], args.method: [Path(r) for r in args.noff]}
+    docs = []
     for clearance in args.clearances:
         ns = argparse.Namespace(
             steps=[args.step], action_steps=[args.action_steps], episodes=args.episodes, seed=args.seed,
             env_kwargs={} if clearance == 4 else {"clearance": clearance / 1000.0}, threads=args.threads,
             progress=False,
         )  # fmt: skip
-        row: dict[str, Any] = {"clearance_mm": clearance}
-        for name, runs in groups.items():
-            success, dist, per_seed = [], [], []
+        task = f"clearance {clearance:g} mm"
+        for method, runs in groups.items():
             for run in runs:
                 evaluate_run(run, ns)
-                res = read_results(
+                result = read_results(
                     curve_path(run, args.step, args.action_steps, args.seed, args.episodes, ns.env_kwargs)
                 )
-                s = [float(e.success) for e in res.episodes]
-                success.append([s])
-                per_seed.append(int(sum(s)))
-                dist += [float(e.metrics["distance_mm"]) for e in res.episodes]
-            b = bootstrap(np.asarray(success), n_boot=args.boot)
-            q = np.percentile(dist, [25, 50, 75]).tolist()
-            row[name] = {"per_seed": per_seed, "iqm": b.iqm, "low": b.low, "high": b.high, "distance_mm": dist}
-            print(
-                f"clearance {clearance:4g} mm  {name:>5s}: seeds {per_seed} of {args.episodes}, IQM {100 * b.iqm:5.1f}% "
-                f"[{100 * b.low:5.1f}, {100 * b.high:5.1f}], final distance quartiles "
-                f"{q[0]:.1f} / {q[1]:.1f} / {q[2]:.1f} mm",
-                flush=True,
-            )
-        table["conditions"].append(row)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(table, indent=1), encoding="utf-8")
-    print(f"wrote {args.json}")
+                result.method = method
+                result.episodes = [replace(e, task=task) for e in result.episodes]
+                out = Path(args.out) / "rollouts" / f"{run.name}_step{args.step}_c{clearance:g}mm.json"
+                docs.append(load_rollout(write_results(result, out)))
+    return docs
+
+
+def study(args: argparse.Namespace) -> int:
+    """Fourier features against Cartesian input over training seeds and slot clearances (bootstrap IQM).
+
+    The runs are evaluated and relabelled by ``study_documents``, then reported by
+    ``fourierpc.analysis``: ``build_report`` bootstraps each group at each clearance (the paper's protocol:
+    seeds, then episodes, 95 % intervals over ``--boot`` simulated experiments; one checkpoint per seed) and
+    flags the clearances where the intervals of the two groups do not overlap; ``write_report`` writes
+    ``<out>/report.md``, ``.html``, ``_chart.html``, ``.json`` and ``_tolerance.html`` (the fraction of
+    episodes within each final distance). ``--json`` and ``--figure`` write copies of the report's JSON and
+    chart elsewhere (for instance under ``docs/figures``).
+
+    Args:
+        args: The ``study`` arguments.
+
+    Returns:
+        The exit status (0).
+    """
+    import json
+
+    from fourierpc._io import atomic_write_text
+    from fourierpc.analysis import build_report, write_report
+
+    report = build_report(study_documents(args), n_boot=args.boot, seed=0)
+    paths = write_report(report, args.out, name="report", include_plotlyjs="cdn")
+    if args.json:
+        paths["json copy"] = atomic_write_text(args.json, json.dumps(report.to_dict(), indent=1) + "\n")
     if args.figure:
-        study_figure(table, args.figure)
+        paths["chart copy"] = atomic_write_text(args.figure, report.figure().to_html(include_plotlyjs="cdn"))
+    print(report.to_markdown())
+    print("written:", ", ".join(str(p) for p in paths.values()))
     return 0
-
-
-def study_figure(table: dict[str, Any], path: str) -> None:
-    """IQM success with 95 % intervals against clearance, and the final-distance distributions."""
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
-    fig = make_subplots(
-        rows=1, cols=2, subplot_titles=("success (bootstrap IQM, 95 % interval)", "final distance (mm)")
-    )
-    colours = {"FF": "#1f77b4", "no FF": "#ff7f0e"}
-    xs = [c["clearance_mm"] for c in table["conditions"]]
-    for name, colour in colours.items():
-        iqm = [c[name]["iqm"] for c in table["conditions"]]
-        hi = [c[name]["high"] - c[name]["iqm"] for c in table["conditions"]]
-        lo = [c[name]["iqm"] - c[name]["low"] for c in table["conditions"]]
-        fig.add_trace(
-            go.Scatter(
-                x=xs, y=iqm, name=name, legendgroup=name, line=dict(color=colour),
-                error_y=dict(type="data", array=hi, arrayminus=lo),
-            ),
-            1, 1,
-        )  # fmt: skip
-        for c in table["conditions"]:
-            fig.add_trace(
-                go.Box(
-                    x=[f"{c['clearance_mm']:g} mm"] * len(c[name]["distance_mm"]), y=c[name]["distance_mm"],
-                    name=name, legendgroup=name, showlegend=False, marker_color=colour, offsetgroup=name,
-                ),
-                1, 2,
-            )  # fmt: skip
-    fig.update_xaxes(title_text="slot clearance (mm)", type="log", row=1, col=1)
-    fig.update_yaxes(range=[0, 1.02], row=1, col=1)
-    fig.update_yaxes(type="log", row=1, col=2)
-    fig.update_layout(height=420, boxmode="group", margin=dict(l=40, r=10, t=40, b=40))
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.write_html(path, include_plotlyjs="cdn", full_html=True)
-    print(f"wrote {path}")
 
 
 def figure(rows: list[dict[str, Any]], path: str) -> None:
@@ -336,7 +324,14 @@ def figure(rows: list[dict[str, Any]], path: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse the arguments and run ``train`` or ``eval``."""
+    """Parse the arguments and run ``train``, ``eval``, ``probe`` or ``study``.
+
+    Args:
+        argv: Command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status.
+    """
     import json
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -379,8 +374,10 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--action-steps", type=int, default=1)
     st.add_argument("--boot", type=int, default=50_000, help="simulated experiments of the bootstrap")
     st.add_argument("--threads", type=int, default=None)
-    st.add_argument("--json", default="runs/curves/study.json")
-    st.add_argument("--figure", default=None)
+    st.add_argument("--method", default="PointPatch", help="method name in the report (--ff runs get +FF)")
+    st.add_argument("--out", default="runs/curves/study", help="folder of the report and relabelled rollouts")
+    st.add_argument("--json", default=None, help="also write the report's JSON (fourierpc.report/1) here")
+    st.add_argument("--figure", default=None, help="also write the report's chart (plotly HTML) here")
     args = p.parse_args(argv)
     if args.verb == "study":
         return study(args)

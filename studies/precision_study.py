@@ -1,13 +1,13 @@
-"""The precision study: does the Fourier-feature gain grow as the clearance shrinks and clouds get denser?
+r"""The precision study: does the Fourier-feature gain grow as the clearance shrinks and clouds get denser?
 
 For every encoder (PointPatch, DP3, PCM) with and without Fourier features, every training seed, every
 slot clearance and every cloud density (voxel size), this trains a policy on the built-in precision task
 from the shipped configs, rolls it out on the same fixed episode seeds, writes one ``fourierpc rollout``
 JSON per run and finally a paper-style report (bootstrap IQM with 95% intervals; significant pairs bold)::
 
-    python benchmarks/precision_study.py --out runs/precision_study            # full grid (GPU-sized)
-    python benchmarks/precision_study.py --quick --out runs/precision_study    # the CPU-sized subset
-    python benchmarks/precision_study.py --clearances 0.004 --eval-clearances 0.004 0.008 0.016 \
+    python studies/precision_study.py --out runs/precision_study            # full grid (GPU-sized)
+    python studies/precision_study.py --quick --out runs/precision_study    # the CPU-sized subset
+    python studies/precision_study.py --clearances 0.004 --eval-clearances 0.004 0.008 0.016 \
         --encoders PointPatch --seeds 0 --voxel-sizes 0.005 --out runs/tolerance   # a tolerance sweep
 
 A tolerance sweep (``--eval-clearances``) trains each policy once and evaluates it at several clearances:
@@ -110,8 +110,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+    from fourierpc._io import atomic_write_text
     from fourierpc.analysis.report import build_report, write_report
-    from fourierpc.sim.results import atomic_write_text
 
     docs = []
     grid = [

@@ -1,0 +1,104 @@
+"""The studies report through fourierpc.analysis: `learning_curve.py study` rebuilt from rollouts on disk.
+
+The runs of the three-seed studies (fifth and sixth rounds of the experiments log) are not in the repository,
+but their JSON (`docs/figures/precision_study*.json`, written by the study's former bootstrap table) keeps each
+run's success count and final distances per clearance. The binomial bootstrap depends only on those counts,
+so rollouts rebuilt from them must give the published IQM and intervals exactly when reported by
+`fourierpc.analysis.build_report`.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGURES = ROOT / "docs" / "figures"
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"studies_{name}", ROOT / "studies" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _fake_runs(tmp_path: Path, lc, published: Path) -> tuple[list[Path], list[Path], dict]:
+    """Run folders whose curve files already hold the published outcomes (so nothing is evaluated)."""
+    from fourierpc.sim.results import EpisodeRecord, EvalResult, write_results
+
+    table = json.loads(published.read_text())
+    step, episodes = table["step"], table["episodes"]
+    groups = {
+        "FF": ["AJ_ff_seed0", "AL_ff_seed1", "AN_ff_seed2"],
+        "no FF": ["AK_noff_seed0", "AM_noff_seed1", "AO_noff_seed2"],
+    }
+    runs: dict[str, list[Path]] = {}
+    for group, names in groups.items():
+        for i, name in enumerate(names):
+            run = tmp_path / "curves" / name
+            (run / "checkpoints").mkdir(parents=True)
+            (run / "checkpoints" / f"step{step:06d}.ckpt").write_bytes(b"")  # found, never read
+            runs.setdefault(group, []).append(run)
+            for cond in table["conditions"]:
+                clearance = cond["clearance_mm"]
+                env_kwargs = {} if clearance == 4 else {"clearance": clearance / 1000.0}
+                hits = cond[group]["per_seed"][i]
+                dist = cond[group]["distance_mm"][i * episodes : (i + 1) * episodes]
+                records = [
+                    EpisodeRecord(e, e, e < hits, 40, "precision", "insert the peg", metrics={"distance_mm": d})
+                    for e, d in enumerate(dist)
+                ]
+                result = EvalResult("precision", env_kwargs, 0, records, checkpoint=str(run / "checkpoints" / "x.ckpt"))
+                write_results(result, lc.curve_path(run, step, 1, 0, episodes, env_kwargs))
+    return runs["FF"], runs["no FF"], table
+
+
+@pytest.mark.parametrize("published", ["precision_study_sixth.json", "precision_study.json"])
+def test_study_reports_published_iqm_through_analysis(tmp_path: Path, published: str) -> None:
+    from fourierpc.analysis import build_report, load_rollout
+    from fourierpc.analysis.report import find_rollout_files
+
+    lc = _load("learning_curve")
+    ff, noff, table = _fake_runs(tmp_path, lc, FIGURES / published)
+    out = tmp_path / "study"
+    argv = ["study", "--ff", *map(str, ff), "--noff", *map(str, noff), "--step", str(table["step"])]
+    argv += ["--clearances", "2", "4", "8", "16", "--out", str(out), "--json", str(tmp_path / "copy.json")]
+    assert lc.main(argv) == 0
+
+    report = json.loads((out / "report.json").read_text())
+    assert report["schema"] == "fourierpc.report/1"
+    assert report["methods"] == ["PointPatch", "PointPatch+FF"]
+    assert report["pairs"] == {"PointPatch+FF": "PointPatch"}
+    assert json.loads((tmp_path / "copy.json").read_text()) == report
+    for cond in table["conditions"]:
+        task = f"clearance {cond['clearance_mm']:g} mm"
+        for group, method in (("FF", "PointPatch+FF"), ("no FF", "PointPatch")):
+            cell = report["cells"][method][task]
+            assert cell["n_seeds"] == 3 and cell["n_episodes"] == 150
+            for key in ("iqm", "low", "high"):
+                assert cell[key] == pytest.approx(cond[group][key], abs=1e-12), (task, group, key)
+        disjoint = cond["FF"]["low"] > cond["no FF"]["high"]
+        assert report["cells"]["PointPatch+FF"][task]["bold"] == disjoint
+    for name in ("report.md", "report.html", "report_chart.html", "report_tolerance.html"):
+        assert (out / name).is_file()
+
+    # `fourierpc report` on the relabelled rollouts gives the same cells
+    files = find_rollout_files([out / "rollouts"])
+    assert len(files) == 24
+    again = build_report([load_rollout(f) for f in files]).to_dict()
+    assert again["cells"] == report["cells"]
+
+
+@pytest.mark.parametrize("script", ["learning_curve.py", "precision_study.py"])
+def test_study_scripts_help(script: str) -> None:
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "studies" / script), "--help"], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    assert "usage:" in done.stdout
