@@ -17,7 +17,20 @@ from dataclasses import dataclass, field
 
 import torch
 
-__all__ = ["Timings", "median_time", "round_robin"]
+__all__ = ["Timings", "median_time", "round_robin", "synchronize"]
+
+
+def synchronize(device: str | torch.device) -> None:
+    """Wait for the kernels queued on ``device`` (a no-op on a CPU), so that a clock read after it counts them.
+
+    ``round_robin`` does this around every timed call; scripts that read the clock themselves (a data
+    loader's wait per step) or a CUDA memory counter call it directly.
+
+    Args:
+        device: The device the work runs on.
+    """
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 @dataclass

@@ -3,7 +3,7 @@
 Usage:
     python benchmarks/train.py [--quick | --paper] [--encoders PointPatch DP3 ...] [--repeats 5]
         [--batch B] [--points N] [--device cpu|cuda] [--threads T] [--precision 32|bf16-mixed]
-        [--skip-pipeline] [--skip-fixes] [--docs docs/guide/performance.md] [--json FILE]
+        [--skip-pipeline] [--skip-fixes] [--skip-memory] [--json FILE]
 
 Prints (medians over interleaved repeats A B A B ..., so load on a shared machine hits every variant alike):
 
@@ -19,14 +19,16 @@ Prints (medians over interleaved repeats A B A B ..., so load on a shared machin
 
 Clouds are real observations of the built-in precision task (ray-cast depth from 3 cameras, preprocessed by
 ``PointCloudPreprocessor``), resampled to exactly ``--points`` points per cloud; point maps and RGB images
-come from the same depth frames. ``--docs PATH`` rewrites the results block of the performance page
-(between ``<!-- benchmark:start -->`` and ``<!-- benchmark:end -->``) atomically.
+come from the same depth frames. The script prints its figures (and, with ``--json FILE``, writes the raw
+numbers); it never edits a docs page.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
+import itertools
 import json
 import os
 import platform
@@ -47,6 +49,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_leaves
 
 from fourierpc import Observation
+from fourierpc._io import atomic_write_text
 from fourierpc.encoders import RGB, MultiModal, PointPatch, create_encoder
 from fourierpc.features import CartesianFeatures, FourierFeatures
 from fourierpc.geometry.projection import depth_to_points
@@ -55,7 +58,7 @@ from fourierpc.policy import DiffusionPolicy
 
 if os.path.dirname(os.path.abspath(__file__)) not in sys.path:  # the shared timing helper beside this script
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import round_robin  # noqa: E402
+from _timing import median_time, round_robin, synchronize  # noqa: E402
 
 ALL_ENCODERS = ("PointPatch", "PointPatchAttn", "PCM", "DP3", "PointTransformer", "PointMap", "RGB", "MultiModal")
 NO_FF_HOOK = ("RGB",)  # encoders without a point feature map: one row, no ratio
@@ -65,7 +68,6 @@ GOALS = (
     "insert the peg into the middle slot",
     "insert the peg into the right slot",
 )
-START, END = "<!-- benchmark:start -->", "<!-- benchmark:end -->"
 
 
 # ---------------------------------------------------------------------------------------------- settings
@@ -125,15 +127,6 @@ PRESETS = {
 
 
 # ---------------------------------------------------------------------------------------------- timing
-
-
-def sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-def median(values: list[float]) -> float:
-    return statistics.median(values) if values else float("nan")
 
 
 class PeakTensorMemory(TorchDispatchMode):
@@ -321,10 +314,10 @@ def time_variants(variants: list[Variant], repeats: int, device: torch.device, w
 
 def measure_memory(v: Variant, device: torch.device) -> int:
     if device.type == "cuda":
-        sync(device)
+        synchronize(device)
         torch.cuda.reset_peak_memory_stats(device)
         v.step()
-        sync(device)
+        synchronize(device)
         return int(torch.cuda.max_memory_allocated(device))
     base = state_bytes(v.module, v.opt)
     with PeakTensorMemory() as tracker:
@@ -375,8 +368,8 @@ def train_step_section(args: argparse.Namespace, setting: Setting, device: torch
     rows = []
     base: dict[str, float] = {}
     for v in variants:
-        t = median(v.times)
-        c = median(v.cpu_times)
+        t = statistics.median(v.times)
+        c = statistics.median(v.cpu_times)
         m = c if key == "cpu" else t
         ratio = ""
         target = ""
@@ -447,7 +440,7 @@ def profile_section(args: argparse.Namespace, variants: list[Variant], device: t
         with profile(activities=acts) as prof:
             for _ in range(steps):
                 step()
-                sync(device)
+                synchronize(device)
     finally:
         for h in handles:
             h.remove()
@@ -479,6 +472,13 @@ def _fresh_cache_dir() -> str:
     return str(root / "precision-pipeline")
 
 
+def preprocess_rate(pre: Any, depths: list[Tensor], k: Tensor, c2w: Tensor, repeats: int = 12) -> float:
+    """Depth frames -> voxelised clouds per second of one thread: ``1 /`` the median seconds of a frame."""
+    gen = torch.Generator().manual_seed(0)
+    frames = itertools.cycle(depths)
+    return 1.0 / median_time(lambda: pre.from_depth(next(frames), k, c2w, generator=gen), repeats)
+
+
 def pipeline_section(args: argparse.Namespace, setting: Setting, device: torch.device, out: dict) -> list[str]:
     """Data-wait share of real training steps with the default loader, plus producer / consumer rates."""
     from fourierpc.data.dataset import collate_samples
@@ -505,7 +505,7 @@ def pipeline_section(args: argparse.Namespace, setting: Setting, device: torch.d
         loss.backward()
         opt.step()
         module.update_ema()
-        sync(device)
+        synchronize(device)
 
     loader = dm.train_dataloader()
     waits, computes = [], []
@@ -541,10 +541,11 @@ def pipeline_section(args: argparse.Namespace, setting: Setting, device: torch.d
             collate_samples(samples[s : s + setting.pipeline_batch])
         read_rate = n_read / (time.perf_counter() - t0)
         rates = {}
+        paper = dataclasses.replace(dm.env_config, max_depth=2.0, num_random=32768, voxel_size=0.01)
         for label, image, pre in (
             (f"task: 3 x {dm.env_config.image_size}^2 px, 5 mm voxels", dm.env_config.image_size,
              make_preprocessor(dm.env_config)),
-            ("paper: 3 x 128^2 px, 32768 random, 1 cm", 128, _paper_preprocessor(dm.env_config)),
+            ("paper: 3 x 128^2 px, 32768 random, 1 cm", 128, make_preprocessor(paper)),
         ):  # fmt: skip
             env = PrecisionEnv(dm.env_config, image_size=image)
             k = torch.as_tensor(env.intrinsics, dtype=torch.float32)
@@ -553,14 +554,7 @@ def pipeline_section(args: argparse.Namespace, setting: Setting, device: torch.d
             for i in range(6):
                 env.reset(seed=i)
                 depths.append(torch.as_tensor(env.render_depth()))
-            gen = torch.Generator().manual_seed(0)
-            pre.from_depth(depths[0], k, c2w, generator=gen)
-            t0 = time.perf_counter()
-            reps = 0
-            while time.perf_counter() - t0 < 1.0 or reps < 6:
-                pre.from_depth(depths[reps % len(depths)], k, c2w, generator=gen)
-                reps += 1
-            rates[label] = reps / (time.perf_counter() - t0)
+            rates[label] = preprocess_rate(pre, depths, k, c2w)
             env.close()
     workers = dm.num_workers
     lines = [
@@ -578,20 +572,6 @@ def pipeline_section(args: argparse.Namespace, setting: Setting, device: torch.d
                        "read_fps_per_worker": read_rate, "preprocess_fps_per_worker": rates,
                        "num_workers": workers, "batch": setting.pipeline_batch, "steps": steps}  # fmt: skip
     return lines
-
-
-def _paper_preprocessor(config: Any) -> Any:
-    from fourierpc.geometry import PointCloudPreprocessor
-
-    return PointCloudPreprocessor(
-        max_depth=2.0,
-        crop_min=config.crop_low,
-        crop_max=config.crop_high,
-        table_height=0.0,
-        table_margin=config.table_margin,
-        num_random=32768,
-        voxel_size=0.01,
-    )
 
 
 def fixes_section(args: argparse.Namespace, variants: list[Variant], setting: Setting, device: torch.device,
@@ -613,8 +593,8 @@ def fixes_section(args: argparse.Namespace, variants: list[Variant], setting: Se
         for p, s in zip(params, saved):
             p.copy_(s)
             p.grad = None
-    before, after = (median(timings.wall[k]) for k in opts)
-    step = median(v.times)
+    before, after = (timings.medians()[k] for k in opts)
+    step = statistics.median(v.times)
     lines.append(
         f"optimizer step ({sum(p.numel() for p in params) / 1e6:.1f} M params): for-loop {before * 1e3:.1f} ms -> "
         f"fused {after * 1e3:.1f} ms ({before / after:.1f}x; {100 * (before - after) / step:.1f}% of the "
@@ -624,42 +604,6 @@ def fixes_section(args: argparse.Namespace, variants: list[Variant], setting: Se
     lines.append(f"  DiffusionPolicy.configure_optimizers now builds fused AdamW: fused={current}")
     out["fixes"] = {"adamw_forloop_s": before, "adamw_fused_s": after, "module_uses_fused": bool(current)}
     return lines
-
-
-# ---------------------------------------------------------------------------------------------- docs
-
-
-def write_docs(path: Path, text: str) -> None:
-    """Replace the results block of ``path`` with ``text`` (atomically)."""
-    page = path.read_text()
-    if START not in page or END not in page:
-        raise ValueError(f"{path}: no results block (expected the lines {START!r} and {END!r})")
-    head, rest = page.split(START, 1)
-    _, tail = rest.split(END, 1)
-    new = f"{head}{START}\n{text.rstrip()}\n{END}{tail}"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(new)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def docs_block(command: str, machine: str, header: list[str], sections: list[tuple[str, list[str]]]) -> str:
-    parts = [
-        f"Generated by `{command}` on {time.strftime('%Y-%m-%d')}.",
-        "",
-        f"**Machine:** {machine}",
-        "",
-        *[f"- {h}" for h in header],
-        "",
-    ]
-    for title, lines in sections:
-        parts += [f"**{title}**", "", "```text", *lines, "```", ""]
-    return "\n".join(parts)
 
 
 # ---------------------------------------------------------------------------------------------- main
@@ -688,9 +632,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--skip-pipeline", action="store_true")
     p.add_argument("--skip-fixes", action="store_true")
     p.add_argument("--skip-memory", action="store_true")
-    p.add_argument("--docs", type=Path, help="rewrite the results block of this markdown page")
     p.add_argument("--json", type=Path, help="also write the raw numbers as JSON")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.repeats is not None and args.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {args.repeats}")
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -727,13 +673,10 @@ def main(argv: list[str] | None = None) -> int:
         print(h)
     out: dict[str, Any] = {"command": command, "machine": machine, "setting": setting.__dict__,
                            "precision": args.precision, "device": str(device)}  # fmt: skip
-    sections: list[tuple[str, list[str]]] = []
 
     def run(title: str, fn: Callable[[], list[str]]) -> None:
         with section(title):
-            lines = fn()
-            print("\n".join(lines), flush=True)
-        sections.append((title, lines))
+            print("\n".join(fn()), flush=True)
 
     run("Train step: forward + backward + AdamW + EMA", lambda: train_step_section(args, setting, device, out))
     variants = out.pop("_variants")
@@ -744,10 +687,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_pipeline:
         run("Input pipeline", lambda: pipeline_section(args, setting, device, out))
     if args.json:
-        args.json.write_text(json.dumps(out, indent=1, default=str))
-    if args.docs:
-        write_docs(args.docs, docs_block(command, machine, header, sections))
-        print(f"\nwrote {args.docs}")
+        atomic_write_text(args.json, json.dumps(out, indent=1, default=str) + "\n")
+        print(f"\nwrote {args.json}")
     return 0
 
 

@@ -6,7 +6,7 @@ import importlib
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["COMPONENT_MODULES", "find_short_name", "method_label"]
+__all__ = ["COMPONENT_MODULES", "find_short_name", "import_components", "method_label"]
 
 COMPONENT_MODULES = (
     "fourierpc.features",
@@ -21,6 +21,17 @@ COMPONENT_MODULES = (
     "fourierpc.callbacks",
 )
 """Packages whose public names resolve as short ``class_path`` values, in lookup order (the model's first)."""
+
+
+def import_components() -> None:
+    """Import every package of ``COMPONENT_MODULES``, so that jsonargparse resolves their short class names.
+
+    Raises:
+        ImportError: If a component package does not import (its optional dependencies are imported
+            only when used, so this is a broken installation).
+    """
+    for module in COMPONENT_MODULES:
+        importlib.import_module(module)
 
 
 def find_short_name(name: str) -> type | None:

@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 import ast
-import importlib
-import warnings
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "fourierpc"
 
@@ -61,7 +57,6 @@ FORBIDDEN = {
     "fourierpc.callbacks": ["fourierpc.data", "fourierpc.integrations", "fourierpc.cli"],
     "fourierpc.integrations": ["fourierpc.cli", "fourierpc.callbacks"],
 }
-SHIMS = {"fourierpc._deprecated"}  # old paths are filled by importlib at run time, never by an import statement
 
 
 def _module_name(path: Path) -> str:
@@ -166,8 +161,6 @@ def test_no_import_circles_between_packages() -> None:
 def test_imports_flow_downwards() -> None:
     bad = []
     for module, deps in import_graph().items():
-        if module in SHIMS:
-            continue
         for pkg, forbidden in FORBIDDEN.items():
             if module == pkg or module.startswith(pkg + "."):
                 bad += [f"{module} -> {d}" for d in deps if any(d == f or d.startswith(f + ".") for f in forbidden)]
@@ -197,54 +190,6 @@ def test_the_graph_sees_a_circle_when_there_is_one(tmp_path: Path) -> None:
 def test_no_module_is_much_over_500_lines() -> None:
     long = {n: len(p.read_text(encoding="utf-8").splitlines()) for n, p in _modules().items()}
     assert {n: k for n, k in long.items() if k > 550} == {}
-
-
-OLD_PATHS = {
-    "fourierpc.sim.precision": ("PrecisionEnv", "fourierpc.integrations.precision"),
-    "fourierpc.sim.maniskill": ("ManiSkillEnv", "fourierpc.integrations.maniskill"),
-    "fourierpc.sim.robosuite": ("RobosuiteEnv", "fourierpc.integrations.robosuite"),
-    "fourierpc.sim.experts": ("PokeCubeExpert", "fourierpc.integrations.maniskill"),
-    "fourierpc.sim.demos": ("demos_main", "fourierpc.cli.demos"),
-    "fourierpc.sim.rollout_cli": ("rollout_main", "fourierpc.cli.rollout"),
-    "fourierpc.data.precision": ("PrecisionDataModule", "fourierpc.integrations.precision"),
-    "fourierpc.data.maniskill": ("ManiSkillDataModule", "fourierpc.integrations.maniskill"),
-    "fourierpc.data.robocasa": ("RoboCasaDataModule", "fourierpc.integrations.robosuite"),
-    "fourierpc.data.real": ("RealRobotDataModule", "fourierpc.integrations.real"),
-    "fourierpc.data.imports": ("convert", "fourierpc.integrations.real.imports"),
-    "fourierpc.data.cli": ("data_main", "fourierpc.cli.data"),
-    "fourierpc.analysis.cli": ("spectrum_main", "fourierpc.cli.analysis"),
-}
-
-
-@pytest.mark.parametrize("old", sorted(OLD_PATHS))
-def test_old_import_paths_still_work_with_a_warning(old: str) -> None:
-    import sys
-
-    name, new = OLD_PATHS[old]
-    for key in [k for k in sys.modules if k == old or k.startswith(old + ".")]:
-        del sys.modules[key]
-    with pytest.warns(DeprecationWarning, match=old.replace(".", r"\.") + " moved to"):
-        mod = importlib.import_module(old)
-    assert getattr(mod, name) is getattr(importlib.import_module(new), name)
-
-
-def test_old_submodule_paths_and_package_attributes_still_work() -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        from fourierpc.sim.precision.scene import PrecisionConfig
-
-        from fourierpc.integrations.precision import PrecisionConfig as new
-
-        assert PrecisionConfig is new
-    import fourierpc.data
-
-    with pytest.warns(DeprecationWarning, match=r"fourierpc\.data\.PrecisionDataModule moved"):
-        cls = fourierpc.data.PrecisionDataModule
-    from fourierpc.integrations.precision import PrecisionDataModule
-
-    assert cls is PrecisionDataModule
-    with pytest.raises(AttributeError, match="no attribute 'NoSuchThing'"):
-        _ = fourierpc.data.NoSuchThing
 
 
 OLD_CHECKPOINT = Path(__file__).parent / "data" / "precision_tiny_v0.ckpt"
@@ -282,18 +227,3 @@ def test_real_preprocess_defaults_match_the_datamodule_signature() -> None:
 
     params = inspect.signature(RealRobotDataModule.__init__).parameters
     assert {k: params[k].default for k in PREPROCESS_DEFAULTS} == PREPROCESS_DEFAULTS
-
-
-def test_old_module_entry_point_still_runs() -> None:
-    import subprocess
-    import sys
-
-    out = subprocess.run(
-        [sys.executable, "-W", "always::DeprecationWarning", "-m", "fourierpc.sim.precision", "--help"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr
-    assert "python -m fourierpc.integrations.precision" in out.stdout
-    assert "moved to python -m fourierpc.integrations.precision" in out.stderr

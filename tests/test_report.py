@@ -234,7 +234,7 @@ def test_spectrum_cli_compare(tmp_path, monkeypatch, capsys):
     for c in ckpts:
         c.parent.mkdir()
         c.write_bytes(b"")
-    monkeypatch.setattr(acli, "_load_policy", lambda ckpt, device: TinyPolicy(fourier="ff" in ckpt))
+    monkeypatch.setattr(acli, "load_policy", lambda ckpt, device: TinyPolicy(fourier="ff" in ckpt))
     out = tmp_path / "spec"
     argv = ["spectrum", "--ckpt", *map(str, ckpts), "--data", str(cfg), "--frames", "3", "--out", str(out)]
     code = main([*argv, "--compare", "--labels", "FF", "no FF", "--plotlyjs", "cdn"])

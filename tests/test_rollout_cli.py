@@ -35,14 +35,20 @@ ARGS = {
 GOALS = [f"reach target {s}" for s in range(20)]
 
 
-def _checkpoint(path, pickled: bool = False) -> Policy:
-    """A Lightning-layout DiffusionPolicy checkpoint (class_path hyper-parameters, EMA weights)."""
+def _checkpoint(path, pickled: bool = False, eval_env: dict | None = None) -> Policy:
+    """A Lightning-layout DiffusionPolicy checkpoint (class_path hyper-parameters, EMA weights).
+
+    ``eval_env`` is stored as a datamodule's state (under its class name, as Lightning saves it).
+    """
     goal = {"class_path": "fourierpc.goals.LearnedGoalEmbedding", "init_args": {"goals": GOALS, "dim": 8}}
     policy = Policy(instantiate(copy.deepcopy(ENCODER)), instantiate(goal), **ARGS)
     encoder = policy.encoder if pickled else ENCODER
     hp = {"encoder": encoder, "goal_encoder": goal, **ARGS}
     state = {f"ema_model.{k}": v for k, v in policy.state_dict().items()}
-    torch.save({"hyper_parameters": hp, "state_dict": state}, path)
+    data = {"hyper_parameters": hp, "state_dict": state}
+    if eval_env is not None:
+        data["PointReachDataModule"] = {"epoch": 1, "eval_env": eval_env}
+    torch.save(data, path)
     return policy.eval()
 
 
@@ -78,6 +84,35 @@ def test_rollout_writes_json_table_and_animation(tmp_path, capsys) -> None:
     assert read_results(again).method == "mine"
     shifted = {e.seed: e.total_reward for e in read_results(other).episodes}
     assert shifted[6] != rewards[1]  # same initial state, other sampling noise
+
+
+def test_rollout_without_env_takes_the_checkpoints_env(tmp_path, capsys) -> None:
+    ckpt = tmp_path / "last.ckpt"
+    _checkpoint(ckpt, eval_env={"name": "test_evaluate:PointReachEnv", "max_episode_steps": 3, "task": "trained"})
+    assert main(["rollout", str(ckpt), "--episodes", "2", "--seed", "4", "--no-progress"]) == 0
+    res = read_results(default_output_path(ckpt, "test_evaluate:PointReachEnv", 4))
+    assert res.env == "test_evaluate:PointReachEnv" and res.env_kwargs == {"max_episode_steps": 3, "task": "trained"}
+    assert [(e.seed, e.length, e.task) for e in res.episodes] == [(4, 3, "trained"), (5, 3, "trained")]
+    assert "env from the checkpoint" in capsys.readouterr().out
+
+    # --env-kwargs change the checkpoint's env; --env replaces it
+    out = tmp_path / "r.json"
+    argv = ["rollout", "--ckpt", str(ckpt), "--episodes", "1", "--no-progress", "--out", str(out)]
+    assert main([*argv, "--env-kwargs", '{"max_episode_steps": 2}']) == 0
+    assert read_results(out).env_kwargs == {"max_episode_steps": 2, "task": "trained"}
+    assert main([*argv, "--env", "test_evaluate:PointReachEnv", "--env-kwargs", '{"max_episode_steps": 2}']) == 0
+    res = read_results(out)
+    assert res.env_kwargs == {"max_episode_steps": 2} and res.episodes[0].task == "reach"
+
+    # a checkpoint whose datamodule stored no env needs --env; CKPT and --ckpt must agree
+    plain = tmp_path / "plain.ckpt"
+    _checkpoint(plain)
+    assert main(["rollout", str(plain), "--episodes", "1", "--no-progress", "--out", str(out)]) == 2
+    assert "give --env" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["rollout", str(plain), "--ckpt", str(ckpt), "--env", "precision"])
+    with pytest.raises(SystemExit):
+        main(["rollout", "--env", "precision"])
 
 
 def test_pickled_checkpoint_needs_trust(tmp_path, capsys) -> None:

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from fourierpc.analysis._io import atomic_write
+from fourierpc._io import atomic_write_text
 from fourierpc.analysis.stats import BootstrapResult, aggregate_bootstrap, bootstrap, significance
 
 __all__ = [
@@ -495,13 +495,13 @@ def write_report(
     )
     extra = {}
     if tol is not None:
-        extra["tolerance"] = atomic_write(
+        extra["tolerance"] = atomic_write_text(
             out_dir / f"{name}_tolerance.html", tol.to_html(include_plotlyjs=include_plotlyjs)
         )
     return {
         **extra,
-        "markdown": atomic_write(out_dir / f"{name}.md", report.to_markdown()),
-        "html": atomic_write(out_dir / f"{name}.html", page),
-        "chart": atomic_write(out_dir / f"{name}_chart.html", fig.to_html(include_plotlyjs=include_plotlyjs)),
-        "json": atomic_write(out_dir / f"{name}.json", json.dumps(report.to_dict(), indent=1) + "\n"),
+        "markdown": atomic_write_text(out_dir / f"{name}.md", report.to_markdown()),
+        "html": atomic_write_text(out_dir / f"{name}.html", page),
+        "chart": atomic_write_text(out_dir / f"{name}_chart.html", fig.to_html(include_plotlyjs=include_plotlyjs)),
+        "json": atomic_write_text(out_dir / f"{name}.json", json.dumps(report.to_dict(), indent=1) + "\n"),
     }

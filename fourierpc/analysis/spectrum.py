@@ -37,7 +37,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from fourierpc.analysis._io import atomic_write
+from fourierpc._io import atomic_write_text
 from fourierpc.analysis.graph import _as_points, bin_energy, graph_fourier_transform, knn_laplacian
 from fourierpc.geometry import farthest_point_sample
 from fourierpc.types import Observation
@@ -381,9 +381,9 @@ def write_spectra(
     """
     out_dir = Path(out_dir)
     doc = {"schema": SCHEMA, "spectra": [s.to_dict() for s in spectra]}
-    json_path = atomic_write(out_dir / f"{name}.json", json.dumps(doc, indent=1) + "\n")
+    json_path = atomic_write_text(out_dir / f"{name}.json", json.dumps(doc, indent=1) + "\n")
     html = spectrum_figure(spectra).to_html(include_plotlyjs=include_plotlyjs, full_html=True)
-    html_path = atomic_write(out_dir / f"{name}.html", html)
+    html_path = atomic_write_text(out_dir / f"{name}.html", html)
     return json_path, html_path
 
 

@@ -35,15 +35,9 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.utilities import rank_zero_info
 from torch import nn
 
+from fourierpc._io import atomic_write_text
 from fourierpc.sim.evaluate import EnvBuildError, EnvSpec, evaluate, resolve_env_spec
-from fourierpc.sim.results import (
-    EpisodeRecord,
-    EvalResult,
-    atomic_write_text,
-    format_summary_table,
-    summarize,
-    write_results,
-)
+from fourierpc.sim.results import EpisodeRecord, EvalResult, format_summary_table, summarize, write_results
 
 __all__ = ["RolloutCallback", "save_episode_animation"]
 

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from fourierpc._names import import_components
 from fourierpc.analysis.spectrum import iter_samples
+from fourierpc.cli.checkpoint import load_policy
 
 __all__ = ["iter_samples", "load_datamodule", "report_main", "spectrum_main"]
 
@@ -37,11 +36,7 @@ def load_datamodule(config: str) -> Any:
     doc = yaml.safe_load(Path(path).read_text())
     if not isinstance(doc, dict) or not isinstance(doc.get("data"), dict):
         raise ValueError(f"{path}: the config has no 'data:' section (class_path + init_args of a datamodule)")
-    for mod in ("fourierpc.data", "fourierpc.transforms", "fourierpc.sim"):  # short class names in YAML
-        try:
-            importlib.import_module(mod)
-        except ImportError:
-            pass
+    import_components()  # short class names in YAML
     parser = ArgumentParser(exit_on_error=False)
     parser.add_subclass_arguments(LightningDataModule, "data", required=True)
     try:
@@ -49,12 +44,6 @@ def load_datamodule(config: str) -> Any:
         return parser.instantiate_classes(cfg).data
     except Exception as err:  # jsonargparse raises several types; name the file
         raise ValueError(f"{path}: key 'data' does not instantiate a datamodule: {err}") from err
-
-
-def _load_policy(ckpt: str, device: str) -> torch.nn.Module:
-    from fourierpc.policy import load
-
-    return load(ckpt).to(device).eval()
 
 
 def _spectrum_parser() -> argparse.ArgumentParser:
@@ -120,7 +109,7 @@ def spectrum_main(argv: list[str]) -> int:
         for c in args.ckpt:
             if not Path(c).is_file():
                 raise FileNotFoundError(f"checkpoint {c} does not exist")
-        policies = [_load_policy(ckpt, args.device) for ckpt in args.ckpt]  # a bad file fails before any data work
+        policies = [load_policy(ckpt, args.device) for ckpt in args.ckpt]  # a bad file fails before any data work
         dm = load_datamodule(args.data)
         dm.prepare_data()
         dm.setup("validate")

@@ -21,7 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from fourierpc._names import COMPONENT_MODULES
+from fourierpc._names import COMPONENT_MODULES, import_components
 
 __all__ = [
     "COMMANDS",
@@ -250,12 +250,6 @@ def check_lightning_argv(argv: Sequence[str]) -> None:
         i += 1
 
 
-def _import_components() -> None:
-    """Import the subpackages whose classes YAML may name by short class name."""
-    for mod in COMPONENT_MODULES:
-        importlib.import_module(mod)
-
-
 def _cli_class() -> type:
     from lightning.pytorch.cli import LightningCLI
 
@@ -284,7 +278,7 @@ def FourierCLI(args: Sequence[str] | None = None, run: bool = True, **kwargs: ob
     Returns:
         The ``LightningCLI`` instance (its ``.model``, ``.datamodule`` and ``.trainer`` are set).
     """
-    _import_components()
+    import_components()
     from fourierpc.data import BaseDataModule
     from fourierpc.policy import DiffusionPolicy
 

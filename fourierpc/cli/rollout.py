@@ -3,9 +3,12 @@
 ```
 fourierpc rollout --ckpt runs/pp-ff/seed0/last.ckpt --env precision --episodes 100 --seed 0
 fourierpc rollout --ckpt last.ckpt --env precision --env-kwargs '{"clearance": 0.003}' --workers 4 --out r.json
+fourierpc rollout last.ckpt --env-kwargs '{"clearance": 0.003}'   # the env the checkpoint was trained for
 ```
 
-The policy is built with `fourierpc.policy.load` (EMA weights). A tqdm progress bar
+The policy is built with `fourierpc.policy.load` (EMA weights). Without ``--env`` the env is the one the
+checkpoint names ([`checkpoint_env`][fourierpc.cli.checkpoint.checkpoint_env]: the ``eval_env`` its
+datamodule stored, with ``--env-kwargs`` applied on top). A tqdm progress bar
 runs while episodes finish and a per-task summary table is printed at the end. The results go to ``--out``
 (default ``<checkpoint folder>/rollouts/<checkpoint stem>_<env>_seed<S>.json``) in the
 ``fourierpc.rollout/1`` schema that ``fourierpc report`` reads.
@@ -23,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from fourierpc._names import method_label
+from fourierpc.cli.checkpoint import checkpoint_env, load_policy
 
 __all__ = ["build_parser", "default_output_path", "method_label", "rollout_main"]
 
@@ -60,9 +64,21 @@ def build_parser() -> argparse.ArgumentParser:
         prog="fourierpc rollout",
         description="Evaluate a checkpoint in a simulated environment and write per-episode results (JSON).",
     )
-    p.add_argument("--ckpt", required=True, help="DiffusionPolicy checkpoint (EMA weights are used).")
-    p.add_argument("--env", required=True, help="Registered env name or import path (see fourierpc.sim.list_envs).")
-    p.add_argument("--env-kwargs", default="{}", help="JSON object of keyword arguments for make_env.")
+    p.add_argument(
+        "checkpoint", nargs="?", default=None, metavar="CKPT", help="DiffusionPolicy checkpoint (EMA weights are used)."
+    )
+    p.add_argument("--ckpt", default=None, help="The checkpoint, as an option (instead of CKPT).")
+    p.add_argument(
+        "--env",
+        default=None,
+        help="Registered env name or import path (see fourierpc.sim.list_envs); "
+        "default: the env the checkpoint was trained for (its datamodule's eval_env).",
+    )
+    p.add_argument(
+        "--env-kwargs",
+        default="{}",
+        help="JSON object of keyword arguments for make_env (without --env: overrides the checkpoint's).",
+    )
     p.add_argument("--episodes", type=int, default=100, help="Number of episodes (default 100).")
     p.add_argument("--seed", type=int, default=0, help="Base seed: episode i resets with seed S+i (default 0).")
     p.add_argument("--workers", type=int, default=0, help="Worker processes for the envs (0: in-process).")
@@ -93,14 +109,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _load_policy(ckpt: str, device: str, weights_only: bool) -> tuple[Any, str | None]:
-    """Build the deployable policy and its method label from a checkpoint."""
-    from fourierpc.policy import load
-
-    policy = load(ckpt, map_location=device, weights_only=weights_only)  # raises ValueError on a bad file
-    return policy, method_label(policy.encoder)
-
-
 def rollout_main(argv: Sequence[str]) -> int:
     """``fourierpc rollout``: evaluate a checkpoint, print a summary table and write the results JSON.
 
@@ -108,12 +116,19 @@ def rollout_main(argv: Sequence[str]) -> int:
         argv: Arguments after ``rollout``.
 
     Returns:
-        Exit code: 0 on success, 1 when the checkpoint file cannot be loaded, 2 on bad arguments.
+        Exit code: 0 on success, 1 when the checkpoint file cannot be loaded, 2 on bad arguments (also:
+        no ``--env`` and a checkpoint that names no env).
 
     Raises:
         FileNotFoundError: If the checkpoint does not exist (the CLI prints it as an error).
     """
-    args = build_parser().parse_args(list(argv))
+    parser = build_parser()
+    args = parser.parse_args(list(argv))
+    if args.ckpt is not None and args.checkpoint is not None and args.ckpt != args.checkpoint:
+        parser.error(f"two checkpoints given (CKPT {args.checkpoint!r} and --ckpt {args.ckpt!r}): give one")
+    args.ckpt = args.ckpt if args.ckpt is not None else args.checkpoint
+    if args.ckpt is None:
+        parser.error("give the checkpoint: fourierpc rollout CKPT (or --ckpt CKPT)")
     try:
         env_kwargs = json.loads(args.env_kwargs)
     except json.JSONDecodeError as err:
@@ -132,14 +147,28 @@ def rollout_main(argv: Sequence[str]) -> int:
     from fourierpc.sim.results import format_summary_table, write_results
 
     try:
-        policy, method = _load_policy(args.ckpt, args.device, args.weights_only)
+        policy = load_policy(args.ckpt, args.device, args.weights_only)
     except (ValueError, ImportError, TypeError) as err:  # the file is there but unusable: a data error
         print(f"fourierpc rollout: error: cannot load {args.ckpt!r}: {err}", file=sys.stderr)
         return 2 if "weights_only=False" in str(err) else 1  # needing --trust-checkpoint is a usage error
+    if args.env is not None:
+        env = {"name": args.env, **env_kwargs}
+    else:
+        trained = checkpoint_env(args.ckpt, weights_only=args.weights_only)
+        if trained is None:
+            print(
+                f"fourierpc rollout: error: {args.ckpt!r} does not name the env it was trained for "
+                "(its datamodule stored no eval_env): give --env",
+                file=sys.stderr,
+            )
+            return 2
+        env = {**trained, **env_kwargs}
+        changed = f", --env-kwargs {sorted(env_kwargs)} changed" if env_kwargs else ""
+        print(f"env from the checkpoint: {env['name']} ({len(env) - 1} keyword arguments stored with it{changed})")
     try:
         result = evaluate(
             policy,
-            {"name": args.env, **env_kwargs},
+            env,
             episodes=args.episodes,
             seed=args.seed,
             num_workers=args.workers,
@@ -154,8 +183,8 @@ def rollout_main(argv: Sequence[str]) -> int:
         print(f"fourierpc rollout: error: {err}", file=sys.stderr)
         return 2
     result.checkpoint = str(Path(args.ckpt).resolve())
-    result.method = args.method or method
-    out = Path(args.out) if args.out else default_output_path(args.ckpt, args.env, args.seed)
+    result.method = args.method or method_label(policy.encoder)
+    out = Path(args.out) if args.out else default_output_path(args.ckpt, env["name"], args.seed)
     write_results(result, out)
     s = result.summary
     print(format_summary_table([result]))

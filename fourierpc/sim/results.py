@@ -45,7 +45,6 @@ __all__ = [
     "SCHEMA",
     "EpisodeRecord",
     "EvalResult",
-    "atomic_write_text",
     "format_summary_table",
     "read_results",
     "summarize",

@@ -50,8 +50,8 @@ elif kind == "results":
     eps = [EpisodeRecord(episode=i, seed=i, success=True, length=3, task="t", goal="g") for i in range(500)]
     write_results(EvalResult(env="new", env_kwargs={}, seed=1, episodes=eps), target)
 elif kind == "report":
-    from fourierpc.analysis._io import atomic_write
-    atomic_write(target, "new report\n" * 10000)
+    from fourierpc._io import atomic_write_text
+    atomic_write_text(target, "new report\n" * 10000)
 """
 
 
@@ -113,7 +113,7 @@ def test_killed_report_writer_leaves_old_report(tmp_path: Path) -> None:
 
 
 def test_failed_write_keeps_old_file_and_leaves_no_temporary(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from fourierpc.analysis._io import atomic_write
+    from fourierpc._io import atomic_write_text
 
     target = tmp_path / "r.json"
     old = _old_results(target)
@@ -127,7 +127,7 @@ def test_failed_write_keeps_old_file_and_leaves_no_temporary(tmp_path: Path, mon
     with pytest.raises(OSError, match="disk full"):
         write_results(EvalResult(env="new", env_kwargs={}, seed=1, episodes=[]), target)
     with pytest.raises(OSError, match="disk full"):
-        atomic_write(report, "new")
+        atomic_write_text(report, "new")
     monkeypatch.undo()
     assert read_results(target).to_dict() == old.to_dict()
     assert report.read_text() == "old"
