@@ -37,8 +37,8 @@ demo: install
 	$(BIN)/fourierpc fit
 
 lint: install-test
-	$(BIN)/ruff check fourierpc tests benchmarks tutorials docs/hooks.py
-	$(BIN)/ruff format --check fourierpc tests benchmarks
+	$(BIN)/ruff check fourierpc tests benchmarks studies tutorials docs/hooks.py
+	$(BIN)/ruff format --check fourierpc tests benchmarks studies
 
 pytest: install-test sim-setup
 	. ./$(SIMENV); FOURIERPC_FAST=1 HF_HUB_OFFLINE=1 $(BIN)/python -m pytest tests --nbmake tutorials

@@ -81,6 +81,7 @@ nav:
       - Configs: reference/configs.md
   - API:
       - fourierpc: api/fourierpc.md
+      - fourierpc.frames: api/frames.md
       - fourierpc.features: api/features.md
       - fourierpc.geometry: api/geometry.md
       - fourierpc.transforms: api/transforms.md

@@ -14,6 +14,7 @@ COMPONENT_MODULES = (
     "fourierpc.encoders",
     "fourierpc.goals",
     "fourierpc.diffusion",
+    "fourierpc.frames",
     "fourierpc.policy",
     "fourierpc.integrations",
     "fourierpc.data",

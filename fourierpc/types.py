@@ -9,6 +9,9 @@ Conventions (used everywhere in the package):
 * Images are channel-first: ``rgb`` is ``[B, V, 3, H, W]`` (``uint8`` 0..255 or float 0..1) for ``V``
   cameras, ``point_maps`` is ``[B, V, 3, H, W]`` world coordinates in metres per pixel (zeros where a
   pixel has no valid depth).
+* Poses (``ee_pose``, ``base_pose``) are ``[B, 7]``: position ``x, y, z`` in metres and a unit quaternion
+  ``w, x, y, z`` (scalar first), world frame. They place a coordinate frame
+  ([`fourierpc.frames`][fourierpc.frames]) and are not policy inputs by themselves.
 * With an observation history of ``T > 1`` frames the leading dimension is ``B * T`` (frames of one
   sample are contiguous, oldest first); the policy regroups tokens per sample.
 """
@@ -21,7 +24,13 @@ from dataclasses import dataclass, fields, replace
 import torch
 from torch import Tensor
 
-__all__ = ["Observation"]
+__all__ = ["POSE_FIELDS", "VECTOR_FIELDS", "Observation"]
+
+POSE_FIELDS = ("ee_pose", "base_pose")
+"""The optional pose fields of an observation (``[B, 7]`` each)."""
+
+VECTOR_FIELDS = ("proprio", "target", *POSE_FIELDS)
+"""The optional per-frame vector fields (``[B, D]``), stored and batched alike by every datamodule."""
 
 
 @dataclass
@@ -36,6 +45,9 @@ class Observation:
         proprio: Optional proprioception ``[B, P]`` (e.g. end-effector pose, gripper state).
         target: Optional extra goal vector ``[B, G]`` (e.g. a target position for tasks that encode
             their target by colour, as ManiSkill's PushCube does).
+        ee_pose: Optional end-effector pose ``[B, 7]`` (position, quaternion ``w, x, y, z``), read by
+            [`EndEffectorFrame`][fourierpc.frames.EndEffectorFrame].
+        base_pose: Optional robot-base pose ``[B, 7]``, read by [`BaseFrame`][fourierpc.frames.BaseFrame].
 
     Example:
         >>> import torch
@@ -52,6 +64,8 @@ class Observation:
     point_maps: Tensor | None = None
     proprio: Tensor | None = None
     target: Tensor | None = None
+    ee_pose: Tensor | None = None
+    base_pose: Tensor | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.points, Tensor):
@@ -66,10 +80,14 @@ class Observation:
             value = getattr(self, name)
             if value is not None and (value.ndim != 5 or value.shape[0] != b or value.shape[2] != 3):
                 raise ValueError(f"Observation.{name} must have shape [B, V, 3, H, W], got {tuple(value.shape)}")
-        for name in ("proprio", "target"):
+        for name in VECTOR_FIELDS:
             value = getattr(self, name)
             if value is not None and (value.ndim != 2 or value.shape[0] != b):
                 raise ValueError(f"Observation.{name} must have shape [B, D] with B={b}, got {tuple(value.shape)}")
+            if name in POSE_FIELDS and value is not None and value.shape[1] != 7:
+                raise ValueError(
+                    f"Observation.{name} must have shape [B, 7] (x, y, z, qw, qx, qy, qz), got {tuple(value.shape)}"
+                )
 
     @property
     def batch_size(self) -> int:

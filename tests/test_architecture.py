@@ -16,6 +16,17 @@ FORBIDDEN = {
         "fourierpc.cli",
         "fourierpc.policy",
     ],
+    "fourierpc.frames": [
+        "fourierpc.features",
+        "fourierpc.geometry",
+        "fourierpc.encoders",
+        "fourierpc.diffusion",
+        "fourierpc.data",
+        "fourierpc.sim",
+        "fourierpc.integrations",
+        "fourierpc.cli",
+        "fourierpc.policy",
+    ],
     "fourierpc.features": [
         "fourierpc.data",
         "fourierpc.sim",
@@ -209,6 +220,10 @@ def test_checkpoint_of_the_old_layout_loads_and_rolls_out(tmp_path: Path) -> Non
     assert data["PrecisionDataModule"]["eval_env"]["name"] == "precision"  # the datamodule of the old layout
     policy = load(str(OLD_CHECKPOINT))
     assert isinstance(policy, Policy)
+    # its proprioception indices (ego_frame, ego_yaw) became the frame component, its flat EDM keys the EDM's
+    frame = policy.reference_frame
+    assert type(frame).__name__ == "EndEffectorFrame" and (frame.rotation, frame.action_dims) == ("yaw", [0, 1])
+    assert policy.edm.noise_distribution == "lognormal"
     out = tmp_path / "rollout.json"
     code = main(
         ["rollout", "--ckpt", str(OLD_CHECKPOINT), "--env", "precision", "--episodes", "1", "--max-steps", "3",
@@ -227,3 +242,15 @@ def test_real_preprocess_defaults_match_the_datamodule_signature() -> None:
 
     params = inspect.signature(RealRobotDataModule.__init__).parameters
     assert {k: params[k].default for k in PREPROCESS_DEFAULTS} == PREPROCESS_DEFAULTS
+
+
+def test_policy_core_is_generic() -> None:
+    """The policy knows no task: at most 24 arguments, no proprioception indices or rotations in its module."""
+    import inspect
+
+    from fourierpc.policy import Policy
+
+    assert len(inspect.signature(Policy.__init__).parameters) - 1 <= 24
+    text = (Path(__file__).parents[1] / "fourierpc" / "policy" / "core.py").read_text()
+    for word in ("ego", "yaw", "cos", "sin(", "rotate", "quaternion"):
+        assert word not in text, f"policy/core.py mentions {word!r}: task-specific frames belong in fourierpc.frames"

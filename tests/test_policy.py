@@ -9,6 +9,7 @@ import yaml
 from _tiny import GOALS, TinyDataModule, TinyEncoder, TinyPatchEncoder, collate, make_samples
 
 from fourierpc import Observation
+from fourierpc.diffusion import EDM
 from fourierpc.goals import LearnedGoalEmbedding
 from fourierpc.policy import ConcatEncoders, DiffusionPolicy, MinMaxNormalizer, Policy, StandardNormalizer, load
 
@@ -294,8 +295,9 @@ def test_deepcopy_and_default_goal_encoder_is_offline() -> None:
 
 def test_lognormal_noise_levels_follow_p_mean_and_p_std() -> None:
     enc = TinyEncoder()
+    edm = EDM(noise_distribution="lognormal", p_mean=0.5, p_std=0.3)
     module = DiffusionPolicy(enc, LearnedGoalEmbedding(dim=4), action_dim=2, horizon=3, embed_dim=8, num_blocks=1,
-                             num_heads=1, noise_distribution="lognormal", p_mean=0.5, p_std=0.3)  # fmt: skip
+                             num_heads=1, edm=edm)  # fmt: skip
     edm = module.model.edm
     assert (edm.p_mean, edm.p_std) == (0.5, 0.3)
     sig = edm.sample_sigma(20000, generator=torch.Generator().manual_seed(0))
@@ -321,86 +323,17 @@ def test_proprio_fourier_maps_raw_proprio_and_resolves_millimetres(tiny_batch) -
     )
 
 
-def test_ego_frame_translates_cloud_and_target_by_the_end_effector(tiny_batch) -> None:  # noqa: ANN001
-    batch = tiny_batch(num=3, horizon=4, proprio_dim=5, target_dim=3)
-    pol = _policy(proprio_dim=5, target_dim=3, ego_frame=[0, 1, 2], ego_target_dims=2)
-    obs = batch["obs"]
-    ego = pol.to_ego_frame(obs)
-    torch.testing.assert_close(ego.points, obs.points - obs.proprio[:, None, :3])
-    torch.testing.assert_close(ego.target[:, :2], obs.target[:, :2] - obs.proprio[:, :2])
-    torch.testing.assert_close(ego.target[:, 2], obs.target[:, 2])  # not a position: left alone
-    # moving the whole scene and the end effector together leaves the policy's conditioning unchanged
-    shift = torch.tensor([0.05, -0.02, 0.01])
-    moved = obs.replace(
-        points=obs.points + shift,
-        proprio=torch.cat([obs.proprio[:, :3] + shift, obs.proprio[:, 3:]], -1),
-        target=torch.cat([obs.target[:, :2] + shift[:2], obs.target[:, 2:]], -1),
-    )
-    world = _policy(proprio_dim=5, target_dim=3)
-    pol.proprio_norm.set_stats(torch.zeros(5), torch.ones(5) * 1e6)  # make the proprio token ~shift-blind
-    world.proprio_norm.set_stats(torch.zeros(5), torch.ones(5) * 1e6)
-    pol.eval(), world.eval()
-    with torch.no_grad():
-        same = pol.condition(obs, batch["goal"]) - pol.condition(moved, batch["goal"])
-        diff = world.condition(obs, batch["goal"]) - world.condition(moved, batch["goal"])
-    assert same.abs().max() < 1e-4 < diff.abs().max()
-    with pytest.raises(ValueError, match="ego_frame must name 3 proprio entries"):
-        _policy(proprio_dim=2, ego_frame=[0, 1, 2])
-    with pytest.raises(ValueError, match="ego_target_dims"):
-        _policy(proprio_dim=5, target_dim=3, ego_target_dims=2)
-
-
-def test_ego_yaw_turns_cloud_target_and_actions_consistently(tiny_batch) -> None:  # noqa: ANN001
-    batch = tiny_batch(num=3, horizon=4, proprio_dim=5, target_dim=3)
-    yaw = torch.tensor([0.3, -1.0, 2.0])
-    proprio = torch.cat([batch["obs"].proprio[:, :3], torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]], -1)
-    obs = batch["obs"].replace(proprio=proprio)
-    pol = _policy(proprio_dim=5, target_dim=3, ego_frame=[0, 1, 2], ego_target_dims=2, ego_yaw=[3, 4],
-                  ego_target_yaw_dim=2)  # fmt: skip
-    ego = pol.to_ego_frame(obs)
-    rel = obs.points - proprio[:, None, :3]
-    # rotated by -yaw: the end effector's heading becomes the +x axis
-    c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
-    torch.testing.assert_close(ego.points[..., 0], c * rel[..., 0] + s * rel[..., 1])
-    torch.testing.assert_close(ego.points[..., 1], -s * rel[..., 0] + c * rel[..., 1])
-    torch.testing.assert_close(ego.points[..., 2], rel[..., 2])
-    torch.testing.assert_close(ego.target[:, 2], obs.target[:, 2] - yaw)
-    # a world-frame action pointing along the heading is +x in the ego frame, and the round trip is exact
-    actions = torch.zeros(3, 4, 2)
-    actions[..., 0], actions[..., 1] = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
-    turned = pol.actions_to_ego(actions, obs)
-    torch.testing.assert_close(turned[..., 0], torch.ones(3, 4))
-    torch.testing.assert_close(turned[..., 1], torch.zeros(3, 4), atol=1e-6, rtol=0)
-    torch.testing.assert_close(pol.actions_to_ego(turned, obs, inverse=True), actions)
-    assert pol.loss(obs, batch["actions"], batch["goal"]).isfinite()
-    assert pol.predict_action_chunk(obs, batch["goal"]).shape == (3, 4, 2)
-    with pytest.raises(ValueError, match="ego_yaw must name 2 proprio entries"):
-        _policy(proprio_dim=5, ego_yaw=[3, 4])
-
-
-def test_memory_frame_expresses_every_frame_in_the_current_ego_frame_and_is_kept(tiny_batch) -> None:  # noqa: ANN001
+def test_memory_frame_keeps_the_episodes_first_frame_in_select_action(tiny_batch) -> None:  # noqa: ANN001
     batch = tiny_batch(num=4, horizon=4, proprio_dim=5, history=2)  # frames [memory, current] per sample
-    yaw = torch.tensor([0.3, -1.0, 2.0, 0.5, 1.1, -0.2, 0.0, 0.7])
-    proprio = torch.cat([batch["obs"].proprio[:, :3], torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]], -1)
-    obs = batch["obs"].replace(proprio=proprio)
-    kw = dict(proprio_dim=5, history=2, ego_frame=[0, 1, 2], ego_yaw=[3, 4])
-    mem, plain = _policy(memory_frame=True, **kw), _policy(**kw)
-    got, own = mem.to_ego_frame(obs), plain.to_ego_frame(obs)
-    # the current frames are the same either way; the memory frames use the current frame's pose
-    torch.testing.assert_close(got.points[1::2], own.points[1::2])
-    cur = proprio[1::2]
-    rel = obs.points[0::2] - cur[:, None, :3]
-    c, s = cur[:, 3:4], cur[:, 4:5]
-    torch.testing.assert_close(got.points[0::2, :, 0], c * rel[..., 0] + s * rel[..., 1])
-    torch.testing.assert_close(got.points[0::2, :, 1], -s * rel[..., 0] + c * rel[..., 1])
-    assert not torch.allclose(got.points[0::2], own.points[0::2])
+    obs = batch["obs"]
+    mem = _policy(proprio_dim=5, history=2, memory_frame=True)
     # select_action keeps the episode's first frame first, and the latest frame second
     first, second, third = obs[torch.tensor([0])], obs[torch.tensor([1])], obs[torch.tensor([3])]
     mem.eval().reset(seed=0)
     for o in (first, second, third):
         mem.select_action(o, GOALS[0])
-    assert mem._frames[0] is first and mem._frames[1] is third
+    assert mem._history._frames[0] is first and mem._history._frames[1] is third
     mem.reset()
-    assert mem._frames == []
+    assert mem._history._frames == []
     with pytest.raises(ValueError, match="memory_frame needs history >= 2"):
         _policy(proprio_dim=5, memory_frame=True)

@@ -105,3 +105,28 @@ def test_reset_takes_one_seed_per_sub_env(env) -> None:
     assert torch.equal(a.points, b.points) and torch.equal(a.target, b.target)
     with pytest.raises(ValueError, match="2 seeds for num_envs=1"):
         env.reset(seed=[1, 2])
+
+
+def test_end_effector_frame_reads_the_tcp_pose_of_a_real_reset(demos, env) -> None:
+    from fourierpc.data import EpisodeCache
+    from fourierpc.frames import EndEffectorFrame, quaternion_matrix
+
+    obs = env.reset(seed=0)
+    assert obs.ee_pose is not None and obs.ee_pose.shape == (1, 7)
+    # ManiSkill's tcp_pose is [p, q] with q scalar first: the Panda's gripper points down, so the
+    # frame's z axis (its approach direction) is the world's -z, and its position is the proprio's tail
+    rot = quaternion_matrix(obs.ee_pose[:, 3:])[0]
+    assert float(rot[2, 2]) < -0.95
+    torch.testing.assert_close(obs.ee_pose, obs.proprio[:, -7:])
+    frame = EndEffectorFrame(rotation="full", action_dims=[0, 1, 2], target_dims=3)
+    frame.check(action_dim=env.action_dim, target_dim=3)
+    seen = frame.observation(obs)
+    expected = (obs.points - obs.ee_pose[:, None, :3]) @ rot
+    torch.testing.assert_close(seen.points, expected)
+    assert float(seen.points[0, :, 2].max()) > 0.0  # the table side lies ahead of the gripper (+z in its frame)
+    torch.testing.assert_close(seen.target[0], (obs.target[0] - obs.ee_pose[0, :3]) @ rot)
+    # the demonstrations' cache holds the same pose per frame, so the labels can be expressed in the frame
+    cache = EpisodeCache(demos["cache"])
+    poses = cache.vector(0, "ee_pose")
+    assert poses.shape == (cache.episode_lengths[0], 7)
+    np.testing.assert_allclose(poses, cache.proprio(0)[:, -7:], atol=1e-6)

@@ -105,6 +105,7 @@ def test_adapter_matches_converter_frame_and_runs(demos) -> None:
         assert render_depth(env.env.sim, env.cameras[:1], SIZE, SIZE)[0].shape == (1, SIZE, SIZE)
         obs = env.reset(seed=0)
         assert obs.points.shape[0] == 1 and obs.points.shape[1] > 100 and obs.proprio.shape == (1, 9)
+        _check_base_frame(env, obs)
         done = False
         steps = 0
         while not done:
@@ -167,3 +168,23 @@ def test_scene_past_three_metres_round_trips_through_the_cache_without_proprio(d
     assert max(np.abs(lo).max(), np.abs(hi).max()) > 3.3
     batch = next(iter(dm.train_dataloader()))
     assert batch["obs"].proprio is None
+
+
+def _check_base_frame(env, obs) -> None:  # noqa: ANN001
+    """The base pose of a real robosuite reset places a BaseFrame that agrees with MuJoCo's own rotation."""
+    from fourierpc.frames import BaseFrame
+
+    root = env.env.robots[0].robot_model.root_body
+    xmat = torch.as_tensor(np.asarray(env.env.sim.data.get_body_xmat(root)), dtype=torch.float32)
+    assert obs.base_pose is not None and obs.base_pose.shape == (1, 7)
+    world = obs.points[0]
+    based = BaseFrame(rotation="full").observation(obs).points[0]
+    # the base's quaternion is MuJoCo's scalar-first one: the frame agrees with MuJoCo's rotation matrix
+    torch.testing.assert_close(based, (world - obs.base_pose[0, :3]) @ xmat, atol=1e-5, rtol=0)
+    # robosuite's table top (0.8 m up, centred on the world origin) lies 0.56 m ahead of the Panda's base and
+    # 0.11 m below it: that is where the base frame puts it
+    top = (world[:, 2] - 0.8).abs() < 0.01
+    top &= (world[:, 0].abs() < 0.3) & (world[:, 1].abs() < 0.3)
+    assert int(top.sum()) > 20
+    centre = based[top].mean(0)
+    assert abs(float(centre[0]) - 0.56) < 0.1 and abs(float(centre[2]) + 0.11) < 0.02

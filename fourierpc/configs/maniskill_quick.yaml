@@ -53,7 +53,9 @@ model:
     attn_dropout: 0.0         # dropout slows learning within a CPU budget
     resid_dropout: 0.0
     mlp_dropout: 0.0
-    noise_distribution: lognormal
+    edm:
+      class_path: EDM
+      init_args: {noise_distribution: lognormal}   # EDM's P_mean -1.2, P_std 1.2
     lr: 1.0e-3
     warmup_steps: 200
 data:

@@ -1,6 +1,6 @@
 # Built-in precision task (peg into a 4 mm-clearance slot): PointPatch + Fourier features, EDM policy, rollouts. README's main job.
 # The recipe is the one the learning-curve study measured (docs: guide/learning.md): the cloud in the end
-# effector's frame (ego_frame, ego_yaw), Fourier-mapped proprioception, DART-style demonstrations (the
+# effector's frame (EndEffectorFrame, turned with the yaw), Fourier-mapped proprioception, DART-style demonstrations (the
 # data's default), no dropout, log-normal noise levels, lr 1e-3 with warm-up, 500 demos, batch 64, cameras
 # dithered by half a pixel per frame, a fixed step budget.
 seed_everything: 0
@@ -53,10 +53,13 @@ model:
     attn_dropout: 0.0         # the paper's 0.3 / 0.1 / 0.1 keep yaw from being learned in a CPU budget
     resid_dropout: 0.0
     mlp_dropout: 0.0
-    noise_distribution: lognormal   # EDM's P_mean -1.2, P_std 1.2
+    edm:
+      class_path: EDM
+      init_args: {noise_distribution: lognormal}   # EDM's P_mean -1.2, P_std 1.2
     proprio_fourier: true     # the peg pose through the paper's Fourier map too (same map as the cloud)
-    ego_frame: [0, 1, 2]      # proprio x, y, z: the cloud relative to the end effector ...
-    ego_yaw: [3, 4]           # ... turned with its yaw (proprio cos, sin); dx, dy predicted in that frame
+    reference_frame:
+      class_path: EndEffectorFrame   # the cloud relative to the peg tip (obs.ee_pose), turned with its yaw ...
+      init_args: {rotation: yaw, action_dims: [0, 1]}   # ... and dx, dy predicted in that frame
     num_steps: 10
     sampler: ddim
     action_steps: 1           # re-plan after every action (closed loop): 15/20 against 5/20 with the whole chunk of 10

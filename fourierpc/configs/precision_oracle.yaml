@@ -2,8 +2,10 @@
 # extends: precision.yaml
 model:
   init_args:
-    ego_target_dims: 2        # the slot's x, y relative to the peg ...
-    ego_target_yaw_dim: 2     # ... and its yaw relative to the peg's
+    reference_frame:
+      init_args:
+        target_dims: 2        # the slot's x, y relative to the peg ...
+        target_yaw_dim: 2     # ... and its yaw relative to the peg's
     encoder:
       class_path: NoObservation
       init_args: {token_dim: 128, num_tokens: 1}

@@ -56,9 +56,9 @@ model:
     attn_dropout: 0.3
     resid_dropout: 0.1
     mlp_dropout: 0.1
-    sigma_min: 0.001
-    sigma_max: 80.0
-    noise_distribution: exponential
+    edm:
+      class_path: EDM           # the paper's EDM: sigma 0.001 .. 80, "exponential time steps"
+      init_args: {sigma_min: 0.001, sigma_max: 80.0, noise_distribution: exponential}
     num_steps: 10
     sampler: ddim
     lr: 1.0e-4

@@ -13,7 +13,7 @@ import os
 import warnings
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import lightning.pytorch as pl
 import numpy as np
@@ -25,6 +25,9 @@ from fourierpc.data.dataset import EpisodeDataset, EpochSampler, collate_samples
 from fourierpc.data.episode import EpisodeWriter
 from fourierpc.data.store import CorruptCacheError, EpisodeCache
 from fourierpc.types import Observation
+
+if TYPE_CHECKING:
+    from fourierpc.frames import Frame
 
 __all__ = ["BaseDataModule"]
 
@@ -253,14 +256,27 @@ class BaseDataModule(pl.LightningDataModule):
         cache = self._require_setup()
         return sorted({cache.tasks[i] for i in self.train_episodes})
 
-    def normalization_stats(self) -> dict[str, Tensor]:
+    def normalization_stats(self, frame: Frame | None = None) -> dict[str, Tensor]:
         """Statistics of the training split.
+
+        Args:
+            frame: The policy's coordinate frame. When it moves actions (an end-effector frame that turns
+                with the pose), the action range is taken over every training label *as the network sees
+                it*: each sample's chunk of ``horizon`` actions expressed in the frame of that sample's
+                current pose, so normalised labels stay in ``[-1, 1]``. ``None``: world-frame actions.
 
         Returns:
             ``{"action_min": [A], "action_max": [A], "proprio_mean": [P], "proprio_std": [P]}`` float32
             tensors (``P`` may be 0; ``proprio_std`` is floored at 1e-6).
+
+        Raises:
+            ValueError: If ``frame`` needs a pose the cache does not hold.
         """
         cache = self._require_setup()
+        if frame is not None and frame.moves_actions:
+            stats = self.normalization_stats()
+            low, high = self._framed_action_range(cache, frame)
+            return {**stats, "action_min": low, "action_max": high}
         if self._stats is None:
             a_min = np.full(cache.action_dim, np.inf)
             a_max = np.full(cache.action_dim, -np.inf)
@@ -284,6 +300,28 @@ class BaseDataModule(pl.LightningDataModule):
                 "proprio_std": torch.as_tensor(np.maximum(std, 1e-6), dtype=torch.float32),
             }
         return {k: v.clone() for k, v in self._stats.items()}
+
+    def _framed_action_range(self, cache: EpisodeCache, frame: Frame) -> tuple[Tensor, Tensor]:
+        """Per-dimension min and max of every training label chunk expressed in ``frame``."""
+        field = frame.pose_field or ""
+        low = torch.full((cache.action_dim,), float("inf"))
+        high = torch.full((cache.action_dim,), float("-inf"))
+        steps = np.arange(self.horizon)
+        for ep in self.train_episodes:
+            pose = cache.vector(ep, field) if field else None
+            if field and pose is None:
+                raise ValueError(
+                    f"{type(frame).__name__} needs the pose field {field!r}, but episode {ep} of the cache at "
+                    f"{self.cache_dir} has none (this datamodule does not record it; see docs: Policy, coordinate frames)"
+                )
+            acts = cache.actions(ep)
+            idx = np.minimum(np.arange(len(acts))[:, None] + steps[None, :], len(acts) - 1)
+            chunks = frame.actions_to_frame(
+                torch.from_numpy(acts[idx]).double(), None if pose is None else torch.from_numpy(pose).double()
+            )
+            low = torch.minimum(low, chunks.amin(dim=(0, 1)).float())
+            high = torch.maximum(high, chunks.amax(dim=(0, 1)).float())
+        return low, high
 
     def _loader(self, dataset: EpisodeDataset, shuffle: bool) -> DataLoader:
         return DataLoader(

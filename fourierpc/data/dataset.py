@@ -13,7 +13,7 @@ from torch import Tensor
 from torch.utils.data import Dataset, Sampler
 
 from fourierpc.data.store import EpisodeCache
-from fourierpc.types import Observation
+from fourierpc.types import VECTOR_FIELDS, Observation
 
 __all__ = ["EpisodeDataset", "EpochSampler", "collate_samples", "resolve_sources", "split_episodes"]
 
@@ -203,7 +203,7 @@ class EpisodeDataset(Dataset):
             "goal": info["goal"],
             "task": info["task"],
         }
-        for name in ("proprio", "target"):
+        for name in VECTOR_FIELDS:
             sample[name] = (
                 torch.from_numpy(np.stack([f[name] for f in frames])) if frames[0][name] is not None else None
             )
@@ -237,7 +237,7 @@ def collate_samples(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
         points[i, : c.shape[0]] = c
     lengths = torch.tensor([c.shape[0] for c in clouds], dtype=torch.long)
     extra: dict[str, Tensor | None] = {}
-    for name in ("rgb", "point_maps", "proprio", "target"):
+    for name in ("rgb", "point_maps", *VECTOR_FIELDS):
         values = [s[name] for s in samples]
         extra[name] = torch.cat(values) if values[0] is not None else None
     return {

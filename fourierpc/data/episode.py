@@ -18,6 +18,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from fourierpc.types import POSE_FIELDS, VECTOR_FIELDS
+
 __all__ = ["CACHE_FORMAT", "Episode", "EpisodeWriter", "POINT_SCALE", "normalize_params"]
 
 
@@ -84,6 +86,9 @@ class Episode:
         rgb: Optional ``(T, V, H, W, 3)`` uint8 camera images.
         point_maps: Optional ``(T, V, H, W, 3)`` world-frame point maps in metres (0 where no depth).
         target: Optional ``(T, G)`` goal vector.
+        ee_pose: Optional ``(T, 7)`` end-effector pose (position, quaternion ``w, x, y, z``; see
+            [`fourierpc.frames`][fourierpc.frames]).
+        base_pose: Optional ``(T, 7)`` robot-base pose.
         goal: Goal text of the episode.
         task: Task name of the episode.
         meta: JSON-able metadata (source file, seed, success, ...).
@@ -95,6 +100,8 @@ class Episode:
     rgb: np.ndarray | None = None
     point_maps: np.ndarray | None = None
     target: np.ndarray | None = None
+    ee_pose: np.ndarray | None = None
+    base_pose: np.ndarray | None = None
     goal: str = ""
     task: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
@@ -129,13 +136,17 @@ class Episode:
                 raise ValueError(f"{where}, frame {i}: key 'points' must have shape (N, 3), got {p.shape}")
             if p.shape[0] == 0:
                 raise ValueError(f"{where}, frame {i}: key 'points' is an empty cloud")
-        for name, ndim in (("proprio", 2), ("target", 2), ("rgb", 5), ("point_maps", 5)):
+        for name, ndim in (*((f, 2) for f in VECTOR_FIELDS), ("rgb", 5), ("point_maps", 5)):
             value = getattr(self, name)
             if value is None:
                 continue
             value = np.asarray(value)
             if value.ndim != ndim or value.shape[0] != t:
                 raise ValueError(f"{where}: key {name!r} must have {ndim} dims with T={t} first, got {value.shape}")
+            if name in POSE_FIELDS and value.shape[1] != 7:
+                raise ValueError(
+                    f"{where}: key {name!r} must have shape (T, 7) (x, y, z, qw, qx, qy, qz), got {value.shape}"
+                )
             if name in ("rgb", "point_maps") and value.shape[-1] != 3:
                 raise ValueError(f"{where}: key {name!r} must end in 3 channels (T, V, H, W, 3), got {value.shape}")
             if name == "rgb" and value.dtype != np.uint8:
@@ -249,7 +260,7 @@ class EpisodeWriter:
                 (quant.min(0).astype(np.float64) * POINT_SCALE).round(4).tolist(),
                 (quant.max(0).astype(np.float64) * POINT_SCALE).round(4).tolist(),
             ]
-        for name in ("proprio", "target"):
+        for name in VECTOR_FIELDS:
             value = getattr(episode, name)
             if value is not None:
                 value = np.asarray(value, dtype=np.float32)
@@ -316,7 +327,7 @@ class EpisodeWriter:
 def _check_consistent(records: list[dict[str, Any]], where: str) -> None:
     """All episodes of one cache share action/proprio/target sizes and image shapes."""
     first = records[0]
-    for key in ("action_dim", "proprio_dim", "target_dim", "rgb_shape", "point_maps_shape"):
+    for key in ("action_dim", *(f"{f}_dim" for f in VECTOR_FIELDS), "rgb_shape", "point_maps_shape"):
         for i, r in enumerate(records):
             if r.get(key) != first.get(key):
                 raise ValueError(

@@ -14,6 +14,7 @@ A cache is a folder holding two files:
   | ``actions`` | ``[T, A]`` | ``float32`` | raw actions |
   | ``proprio`` | ``[T, P]`` | ``float32`` | optional proprioception |
   | ``target`` | ``[T, G]`` | ``float32`` | optional goal vector |
+  | ``ee_pose``, ``base_pose`` | ``[T, 7]`` | ``float32`` | optional poses (position, quaternion ``w, x, y, z``) |
   | ``rgb`` | ``[T, V, H, W, 3]`` | ``uint8`` | optional camera images, one chunk per frame and camera |
   | ``point_maps`` | ``[T, V, H, W, 3]`` | ``int32`` | optional point maps, 0.1 mm like ``points`` |
 
@@ -47,6 +48,7 @@ import h5py
 import numpy as np
 
 from fourierpc.data.episode import _DATA, _MANIFEST, CACHE_FORMAT, _dequantize, normalize_params
+from fourierpc.types import VECTOR_FIELDS
 
 __all__ = ["CorruptCacheError", "EpisodeCache"]
 
@@ -259,7 +261,8 @@ class EpisodeCache:
             t: Frame index within the episode.
 
         Returns:
-            ``{"points": (N, 3) float32, "proprio": (P,) | None, "target": (G,) | None,
+            ``{"points": (N, 3) float32, "proprio": (P,) | None, "target": (G,) | None, "ee_pose": (7,) | None,
+            "base_pose": (7,) | None,
             "rgb": (V, H, W, 3) uint8 | None, "point_maps": (V, H, W, 3) float32 | None}``.
         """
         length = int(self._record(i)["length"])
@@ -270,7 +273,7 @@ class EpisodeCache:
             g = self._group(i) if ("rgb" in held or "point_maps" in held) else None
             off = held["offsets"]
             out = {"points": _dequantize(held["points"][off[t] : off[t + 1]])}
-            for name in ("proprio", "target"):
+            for name in VECTOR_FIELDS:
                 out[name] = held[name][t] if name in held else None
             with self._lock, self._reading(i, t):
                 out["rgb"] = g["rgb"][t] if g is not None and "rgb" in g else None
@@ -280,7 +283,7 @@ class EpisodeCache:
         with self._lock, self._reading(i, t):
             offsets = g["offsets"][t : t + 2]
             out: dict[str, np.ndarray | None] = {"points": _dequantize(g["points"][offsets[0] : offsets[1]])}
-            for name in ("proprio", "target"):
+            for name in VECTOR_FIELDS:
                 out[name] = g[name][t].astype(np.float32) if name in g else None
             out["rgb"] = g["rgb"][t] if "rgb" in g else None
             out["point_maps"] = _dequantize(g["point_maps"][t]) if "point_maps" in g else None
@@ -296,7 +299,7 @@ class EpisodeCache:
             if self._held_bytes + size > self.memory_mb * 1e6:
                 return None
             held = {"points": g["points"][()], "offsets": g["offsets"][()].astype(np.int64)}
-            for name in ("proprio", "target"):
+            for name in VECTOR_FIELDS:
                 if name in g:
                     held[name] = g[name][()].astype(np.float32)
             for name in ("rgb", "point_maps"):
@@ -320,9 +323,24 @@ class EpisodeCache:
 
     def proprio(self, i: int) -> np.ndarray | None:
         """All proprioception ``(T, P)`` float32 of episode ``i``, or ``None``."""
+        return self.vector(i, "proprio")
+
+    def vector(self, i: int, name: str) -> np.ndarray | None:
+        """All frames of one vector field of episode ``i``, ``(T, D)`` float32, or ``None`` when absent.
+
+        Args:
+            i: Episode index.
+            name: One of ``fourierpc.types.VECTOR_FIELDS`` (``"proprio"``, ``"target"``, ``"ee_pose"``,
+                ``"base_pose"``).
+
+        Returns:
+            The array, or ``None``.
+        """
+        if name not in VECTOR_FIELDS:
+            raise KeyError(f"EpisodeCache.vector: unknown field {name!r} (known: {VECTOR_FIELDS})")
         g = self._group(i)
         with self._lock, self._reading(i):
-            return g["proprio"][()].astype(np.float32) if "proprio" in g else None
+            return g[name][()].astype(np.float32) if name in g else None
 
     @contextlib.contextmanager
     def _reading(self, i: int, t: int | None = None) -> Iterator[None]:

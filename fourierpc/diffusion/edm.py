@@ -11,7 +11,7 @@ import math
 from collections.abc import Callable
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 __all__ = [
     "EDM",
@@ -63,7 +63,7 @@ def exponential_schedule(
     return torch.cat([sig, sig.new_zeros(1)]).to(device=device, dtype=dtype)
 
 
-class EDM:
+class EDM(nn.Module):
     """EDM preconditioning, loss weighting, training noise levels and sampling.
 
     Args:
@@ -95,6 +95,7 @@ class EDM:
         p_mean: float = -1.2,
         p_std: float = 1.2,
     ) -> None:
+        super().__init__()
         if sigma_data <= 0:
             raise ValueError(f"EDM: sigma_data must be > 0, got {sigma_data}")
         if not 0 < sigma_min <= sigma_max:
@@ -109,6 +110,13 @@ class EDM:
         self.noise_distribution = noise_distribution
         self.p_mean = float(p_mean)
         self.p_std = float(p_std)
+
+    def extra_repr(self) -> str:
+        """The settings, as ``repr`` shows them."""
+        return (
+            f"sigma_data={self.sigma_data}, sigma_min={self.sigma_min}, sigma_max={self.sigma_max}, "
+            f"noise_distribution={self.noise_distribution!r}, p_mean={self.p_mean}, p_std={self.p_std}"
+        )
 
     def __repr__(self) -> str:
         return (

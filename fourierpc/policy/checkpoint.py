@@ -12,9 +12,45 @@ import torch
 from torch import nn
 
 from fourierpc._names import COMPONENT_MODULES, find_short_name
-from fourierpc.policy.core import POLICY_ARGS, Policy, default_goal_encoder
+from fourierpc.policy.core import Policy, policy_arguments
+from fourierpc.policy.parts import default_goal_encoder
 
-__all__ = ["instantiate", "load"]
+__all__ = ["instantiate", "load", "upgrade_hyperparameters"]
+
+_EDM_KEYS = ("sigma_data", "sigma_min", "sigma_max", "noise_distribution", "p_mean", "p_std")
+
+
+def upgrade_hyperparameters(hp: dict[str, Any]) -> dict[str, Any]:
+    """Translate the hyper-parameters of checkpoints written before frames and EDM became components.
+
+    Such checkpoints store the end-effector frame as proprioception indices (``ego_frame``,
+    ``ego_target_dims``, ``ego_yaw``, ``ego_target_yaw_dim``) and the EDM settings flat (``sigma_min``,
+    ``noise_distribution``, ...). They become an ``EndEffectorFrame`` (whose pose the observation must then
+    carry as ``ee_pose``) and an ``EDM`` ``class_path`` spec. Newer hyper-parameters are returned unchanged.
+
+    Args:
+        hp: A checkpoint's ``hyper_parameters``.
+
+    Returns:
+        A new dict in the current layout.
+    """
+    hp = dict(hp)
+    edm = {k: hp.pop(k) for k in _EDM_KEYS if k in hp}
+    if edm and hp.get("edm") is None:
+        hp["edm"] = {"class_path": "fourierpc.diffusion.EDM", "init_args": edm}
+    ego = {k: hp.pop(k, None) for k in ("ego_frame", "ego_target_dims", "ego_yaw", "ego_target_yaw_dim")}
+    if ego["ego_frame"] is not None and hp.get("reference_frame") is None:
+        turns = ego["ego_yaw"] is not None
+        hp["reference_frame"] = {
+            "class_path": "fourierpc.frames.EndEffectorFrame",
+            "init_args": {
+                "rotation": "yaw" if turns else "none",
+                "action_dims": [0, 1] if turns else [],
+                "target_dims": int(ego["ego_target_dims"] or 0),
+                "target_yaw_dim": ego["ego_target_yaw_dim"],
+            },
+        }
+    return hp
 
 
 def _resolve_class(path: str) -> type:
@@ -116,14 +152,14 @@ def load(
     for key in ("hyper_parameters", "state_dict"):
         if key not in ckpt:
             raise ValueError(f"fourierpc.policy.load: {where} is not a Lightning checkpoint (no {key!r} key)")
-    hp = dict(ckpt["hyper_parameters"])
+    hp = upgrade_hyperparameters(ckpt["hyper_parameters"])
     if "encoder" not in hp:
         raise ValueError(f"fourierpc.policy.load: {where} hyper_parameters lack 'encoder' (not a DiffusionPolicy)")
     encoder = instantiate(hp["encoder"])
     goal_encoder = instantiate(hp.get("goal_encoder"))
     if goal_encoder is None:
         goal_encoder = default_goal_encoder()
-    args = {k: hp[k] for k in POLICY_ARGS if k in hp}
+    args = {k: instantiate(hp[k]) for k in policy_arguments() if k in hp}
     policy = Policy(encoder, goal_encoder, **args)
     prefix = "ema_model." if use_ema else "model."
     state = {k[len(prefix) :]: v for k, v in ckpt["state_dict"].items() if k.startswith(prefix)}

@@ -2,26 +2,34 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from fourierpc.diffusion import EDM, SAMPLERS, TransformerDenoiser
 from fourierpc.features.fourier import FourierFeatures
-from fourierpc.policy.args import POLICY_ARGS
+from fourierpc.frames import Frame, WorldFrame
+from fourierpc.policy.history import ObservationHistory, TemporalEnsembler
 from fourierpc.policy.normalize import MinMaxNormalizer, StandardNormalizer
-from fourierpc.policy.parts import ConcatEncoders, default_goal_encoder  # noqa: F401  (their old import path)
 from fourierpc.types import Observation
 
-__all__ = ["POLICY_ARGS", "Policy"]
+__all__ = ["Policy", "policy_arguments"]
 
 
-def _rotate_xy(xy: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
-    """Rotate the first two coordinates of ``xy`` by the angle of ``(cos, sin)`` (broadcast over the rest)."""
-    x, y = xy[..., 0], xy[..., 1]
-    turned = torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
-    return torch.cat([turned, xy[..., 2:]], dim=-1) if xy.shape[-1] > 2 else turned
+def policy_arguments() -> tuple[str, ...]:
+    """The names of ``Policy``'s hyper-parameters, read off its signature (the single declaration).
+
+    ``DiffusionPolicy`` forwards them, checkpoints store them flat, and
+    [`fourierpc.policy.load`][fourierpc.policy.load] passes every one it finds back.
+
+    Returns:
+        Every argument of ``Policy.__init__`` but the two encoders, in signature order.
+    """
+    names = list(inspect.signature(Policy.__init__).parameters)
+    return tuple(n for n in names if n not in ("self", "encoder", "goal_encoder"))
 
 
 class Policy(nn.Module):
@@ -39,6 +47,16 @@ class Policy(nn.Module):
             becomes a second goal token.
         horizon: Action chunk length ``H``.
         history: Observation frames per sample ``T`` (observations arrive with leading ``B * T``).
+        memory_frame: The first of the ``history`` frames is the episode's first observation (a memory of
+            the scene before the end effector moved over it and occluded it; the datamodule's
+            ``memory_frame`` samples it so, and ``select_action`` keeps it). Needs ``history >= 2``.
+        reference_frame: The coordinate frame the policy sees its inputs and predicts its actions in (see
+            [`fourierpc.frames`][fourierpc.frames]); ``None``: the world frame. It expresses the cloud (and
+            target positions) in the frame of the current observation before the encoder, the training
+            labels in that frame, and turns predicted actions back into the world frame. The action
+            statistics are computed in that frame too (``BaseDataModule.normalization_stats(frame)``).
+        edm: EDM preconditioning, noise-level distribution and sampler settings
+            ([`EDM`][fourierpc.diffusion.EDM]; YAML: ``class_path: EDM``); ``None``: the paper's defaults.
         embed_dim: Transformer width.
         num_blocks: Transformer blocks.
         num_heads: Attention heads.
@@ -46,45 +64,22 @@ class Policy(nn.Module):
         resid_dropout: Residual dropout.
         mlp_dropout: MLP dropout.
         attention: Denoiser attention layout (``"causal"``, ``"prefix"`` or ``"full"``).
-        sigma_data: EDM ``sigma_data``.
-        sigma_min: EDM ``sigma_min``.
-        sigma_max: EDM ``sigma_max``.
-        noise_distribution: Training noise-level distribution (see [`EDM`][fourierpc.diffusion.EDM]).
-        p_mean: Mean of ``ln sigma`` for ``noise_distribution="lognormal"`` (EDM's -1.2).
-        p_std: Standard deviation of ``ln sigma`` for ``"lognormal"`` (EDM's 1.2).
         num_steps: Denoising steps per policy call.
         sampler: ``"ddim"``, ``"euler"`` or ``"heun"``.
         action_steps: Actions of each chunk that ``select_action`` executes before re-planning
             (``None``: the whole chunk).
         temporal_ensemble: ``None``: off. A number ``m``: ``select_action`` predicts a chunk at every step
-            and executes the weighted mean of every chunk's prediction for the current step, with weight
-            ``exp(-m * i)`` for the ``i``-th oldest (ACT's temporal ensembling, Zhao et al. 2023; ``m > 0``
-            favours older predictions, ``m < 0`` newer ones, 0 weighs them equally). Overrides ``action_steps``.
+            and executes the ensembled action of every chunk covering it
+            ([`TemporalEnsembler`][fourierpc.policy.TemporalEnsembler]). Overrides ``action_steps``.
         cache_kv: Reuse the observation tokens' keys and values across denoising steps (not possible with
             ``attention="full"``, where it is ignored).
         proprio_fourier: Also map the raw proprioception with the paper's Fourier features (L=16, 4 m .. 2 cm)
-            before the proprio token's linear layer (beside the standardised values). Positions in metres
-            then share the point cloud's representation, so the policy can compare the end-effector with
-            the scene at millimetre scale (see the docs page "Policies that learn").
-        ego_frame: Indices of the three proprioception entries that hold the end effector's ``x, y, z``
-            (e.g. ``[0, 1, 2]``). When set, the point cloud is expressed relative to the end effector (a
-            translation, axes kept) before the encoder sees it, so the scene's offset from the end effector,
-            which the action must undo, is read off the points directly. ``None``: the world frame.
-        ego_target_dims: With ``ego_frame``, how many leading ``obs.target`` coordinates are positions
-            (``x``, ``y`` and maybe ``z``) to express relative to the end effector too (0: none).
-        ego_yaw: Indices of the proprioception entries that hold ``cos`` and ``sin`` of the end effector's yaw
-            (e.g. ``[3, 4]``). With ``ego_frame``, the frame also turns with the end effector about the
-            vertical axis: the cloud (and target positions) are rotated by minus the yaw, and the first two
-            action dimensions (a planar translation, world frame in the data and the env) are predicted in
-            that frame and turned back before they leave the policy. A scene's yaw relative to the end
-            effector is then read off the points directly. ``None``: the axes stay the world's.
-        ego_target_yaw_dim: With ``ego_yaw``, the ``obs.target`` coordinate that holds a yaw angle (radians)
-            to express relative to the end effector's (``None``: none).
-        memory_frame: The first of the ``history`` frames is the episode's first observation (a memory of
-            the scene before the end effector moved over it and occluded it; the datamodule's
-            ``memory_frame`` samples it so, and ``select_action`` keeps it). Needs ``history >= 2``. With
-            ``ego_frame``, every frame is expressed in the end effector's frame at the *current* (last)
-            frame, so the remembered scene lines up with the current one.
+            before the proprio token's linear layer (beside the standardised values), so positions in
+            metres share the point cloud's representation.
+
+    Attributes:
+        init_args: The hyper-parameters this policy was built with (every name of
+            [`policy_arguments`][fourierpc.policy.policy_arguments]).
     """
 
     def __init__(
@@ -96,6 +91,9 @@ class Policy(nn.Module):
         target_dim: int = 0,
         horizon: int = 10,
         history: int = 1,
+        memory_frame: bool = False,
+        reference_frame: Frame | None = None,
+        edm: EDM | None = None,
         embed_dim: int = 256,
         num_blocks: int = 4,
         num_heads: int = 4,
@@ -103,35 +101,22 @@ class Policy(nn.Module):
         resid_dropout: float = 0.1,
         mlp_dropout: float = 0.1,
         attention: str = "causal",
-        sigma_data: float = 0.5,
-        sigma_min: float = 0.001,
-        sigma_max: float = 80.0,
-        noise_distribution: str = "exponential",
-        p_mean: float = -1.2,
-        p_std: float = 1.2,
         num_steps: int = 10,
         sampler: str = "ddim",
         action_steps: int | None = None,
         temporal_ensemble: float | None = None,
         cache_kv: bool = True,
         proprio_fourier: bool = False,
-        ego_frame: Sequence[int] | None = None,
-        ego_target_dims: int = 0,
-        ego_yaw: Sequence[int] | None = None,
-        ego_target_yaw_dim: int | None = None,
-        memory_frame: bool = False,
     ) -> None:
         super().__init__()
+        args = dict(locals())
         if action_dim < 1:
             raise ValueError(
                 f"Policy: action_dim must be >= 1, got {action_dim} (the CLI links it from data.action_dim)"
             )
         if history < 1 or horizon < 1:
             raise ValueError(f"Policy: need horizon >= 1 and history >= 1, got {horizon}, {history}")
-        if memory_frame and history < 2:
-            raise ValueError(
-                f"Policy: memory_frame needs history >= 2 (the memory plus the current frame), got {history}"
-            )
+        self._history = ObservationHistory(history, memory_frame)
         for name in ("token_dim", "num_tokens"):
             if not hasattr(encoder, name):
                 raise TypeError(f"Policy: encoder {type(encoder).__name__} lacks the attribute {name!r}")
@@ -141,36 +126,12 @@ class Policy(nn.Module):
             raise ValueError(f"Policy: unknown sampler {sampler!r}; choose from {SAMPLERS}")
         if action_steps is not None and not 1 <= action_steps <= horizon:
             raise ValueError(f"Policy: action_steps must be in [1, horizon={horizon}], got {action_steps}")
-        if ego_frame is not None:
-            ego_frame = [int(i) for i in ego_frame]
-            if len(ego_frame) != 3 or not all(0 <= i < proprio_dim for i in ego_frame):
-                raise ValueError(
-                    f"Policy: ego_frame must name 3 proprio entries (x, y, z) below proprio_dim={proprio_dim}, "
-                    f"got {ego_frame}"
-                )
-        if not 0 <= ego_target_dims <= min(3, target_dim) or (ego_target_dims and ego_frame is None):
-            raise ValueError(
-                f"Policy: ego_target_dims must be in [0, min(3, target_dim={target_dim})] and needs ego_frame, "
-                f"got {ego_target_dims}"
-            )
-        if ego_yaw is not None:
-            ego_yaw = [int(i) for i in ego_yaw]
-            if ego_frame is None or len(ego_yaw) != 2 or not all(0 <= i < proprio_dim for i in ego_yaw):
-                raise ValueError(
-                    f"Policy: ego_yaw must name 2 proprio entries (cos, sin of the yaw) below "
-                    f"proprio_dim={proprio_dim} and needs ego_frame, got {ego_yaw}"
-                )
-            if action_dim < 2:
-                raise ValueError("Policy: ego_yaw turns the first two action dimensions; action_dim must be >= 2")
-        if ego_target_yaw_dim is not None and (ego_yaw is None or not 0 <= ego_target_yaw_dim < target_dim):
-            raise ValueError(
-                f"Policy: ego_target_yaw_dim must be a target coordinate below target_dim={target_dim} and needs "
-                f"ego_yaw, got {ego_target_yaw_dim}"
-            )
-        self.ego_frame = ego_frame
-        self.ego_target_dims = int(ego_target_dims)
-        self.ego_yaw = ego_yaw
-        self.ego_target_yaw_dim = ego_target_yaw_dim
+        frame = reference_frame if reference_frame is not None else WorldFrame()
+        if not isinstance(frame, Frame):
+            raise TypeError(f"Policy: reference_frame must be a fourierpc.frames.Frame, got {type(frame).__name__}")
+        frame.check(action_dim, target_dim)
+        self.init_args: dict[str, Any] = {k: args[k] for k in policy_arguments()}
+        self.reference_frame = frame
         self.encoder = encoder
         self.goal_encoder = goal_encoder
         self.action_dim = action_dim
@@ -184,7 +145,7 @@ class Policy(nn.Module):
         self.action_steps = action_steps if action_steps is not None else horizon
         self.temporal_ensemble = None if temporal_ensemble is None else float(temporal_ensemble)
         self.cache_kv = cache_kv
-        self.edm = EDM(sigma_data, sigma_min, sigma_max, noise_distribution, p_mean=p_mean, p_std=p_std)
+        self.edm = edm if edm is not None else EDM()
 
         token_dim = int(encoder.token_dim)
         n_obs = encoder.num_tokens
@@ -218,8 +179,7 @@ class Policy(nn.Module):
         )
         self._queue: Tensor | None = None
         self._queue_pos = 0
-        self._chunks: list[Tensor] = []  # temporal ensembling: past chunks, newest first
-        self._frames: list[Observation] = []
+        self._ensembler = None if temporal_ensemble is None else TemporalEnsembler(temporal_ensemble, horizon)
         self._generator: torch.Generator | None = None
 
     # ------------------------------------------------------------------ conditioning
@@ -264,8 +224,7 @@ class Policy(nn.Module):
             raise ValueError(f"Policy: observation batch {obs.batch_size} is not a multiple of history={t}")
         b = obs.batch_size // t
         goals = self._goals(goal, b)
-        if self.ego_frame is not None:
-            obs = self.to_ego_frame(obs)
+        obs = self.reference_frame.observation(obs, self.reference_frame.current_pose(obs, t), t)
         tokens = self.encoder(obs)
         if tokens.ndim != 3 or tokens.shape[0] != b * t:
             raise ValueError(
@@ -290,78 +249,29 @@ class Policy(nn.Module):
             proprio = self.proprio_proj(p.reshape(b, t, -1)).to(tokens.dtype)
         return self.denoiser.prefix(g, tokens, proprio)
 
-    def to_ego_frame(self, obs: Observation) -> Observation:
-        """Express the cloud (and the first ``ego_target_dims`` target coordinates) relative to the end effector.
-
-        Args:
-            obs: Observation with ``proprio`` (leading ``B * history``).
-
-        Returns:
-            The translated observation (padding points move too; they stay masked by ``lengths``).
-
-        Raises:
-            ValueError: If ``obs.proprio`` is missing or too short.
-        """
-        if self.ego_frame is None:
-            return obs
-        if obs.proprio is None or obs.proprio.shape[-1] != self.proprio_dim:
-            got = None if obs.proprio is None else tuple(obs.proprio.shape)
-            raise ValueError(f"Policy: ego_frame needs obs.proprio [B*T, {self.proprio_dim}], got {got}")
-        pose = obs.proprio
-        if self.memory_frame:  # every frame in the end effector's frame at the current (last) frame
-            t = self.history
-            pose = pose.reshape(-1, t, pose.shape[-1])[:, -1:].expand(-1, t, -1).reshape(-1, pose.shape[-1])
-        origin = pose[:, self.ego_frame].to(obs.points.dtype)
-        points = obs.points - origin[:, None, :]
-        target = None if obs.target is None else obs.target.clone()
-        k = self.ego_target_dims
-        if k and target is not None:
-            target[:, :k] = target[:, :k] - origin[:, :k].to(target.dtype)
-        if self.ego_yaw is not None:
-            cos, sin = self._yaw(pose)
-            points = _rotate_xy(points, cos[:, None], -sin[:, None])
-            if target is not None and k >= 2:
-                target[:, :2] = _rotate_xy(target[:, :2], cos, -sin)
-            if target is not None and self.ego_target_yaw_dim is not None:
-                j = self.ego_target_yaw_dim
-                target[:, j] = target[:, j] - torch.atan2(sin, cos).to(target.dtype)
-        changes: dict[str, Tensor] = {"points": points}
-        if target is not None:
-            changes["target"] = target
-        return obs.replace(**changes)
-
-    def _yaw(self, proprio: Tensor) -> tuple[Tensor, Tensor]:
-        """``cos`` and ``sin`` of the end effector's yaw (normalised to the unit circle), ``[B*T]`` each."""
-        assert self.ego_yaw is not None
-        c, s = proprio[:, self.ego_yaw[0]].float(), proprio[:, self.ego_yaw[1]].float()
-        norm = torch.sqrt(c * c + s * s).clamp_min(1e-8)
-        return c / norm, s / norm
-
-    def actions_to_ego(self, actions: Tensor, obs: Observation, inverse: bool = False) -> Tensor:
-        """Turn raw action chunks between the world frame and the ego frame of ``ego_yaw``.
-
-        The frame is the end effector's at the chunk's current (last) observation frame; only the first two
-        action dimensions (a planar translation) turn. Without ``ego_yaw`` the chunks are returned as they are.
+    def labels(self, actions: Tensor, obs: Observation) -> Tensor:
+        """Raw world-frame action chunks ``[B, H, A]`` as the network predicts them: in the policy's frame.
 
         Args:
             actions: Raw chunks ``[B, H, A]``.
-            obs: Their observations (leading ``B * history``, with ``proprio``).
-            inverse: ``False``: world to ego (for the training labels); ``True``: ego to world (for the
-                policy's output).
+            obs: Their observations (leading ``B * history``).
 
         Returns:
-            The turned chunks ``[B, H, A]``.
+            The chunks in the frame of each sample's current observation.
         """
-        if self.ego_yaw is None:
-            return actions
-        if obs.proprio is None:
-            raise ValueError("Policy: ego_yaw needs obs.proprio")
-        b = actions.shape[0]
-        cos, sin = self._yaw(obs.proprio.reshape(b, self.history, -1)[:, -1])
-        sin = sin if inverse else -sin
-        out = actions.clone()
-        out[..., :2] = _rotate_xy(actions[..., :2], cos[:, None].to(actions.dtype), sin[:, None].to(actions.dtype))
-        return out
+        return self.reference_frame.actions_to_frame(actions, self.reference_frame.current_pose(obs, self.history))
+
+    def to_world(self, actions: Tensor, obs: Observation) -> Tensor:
+        """Raw action chunks predicted in the policy's frame back into the world frame.
+
+        Args:
+            actions: Raw chunks ``[B, H, A]`` in the frame.
+            obs: Their observations (leading ``B * history``).
+
+        Returns:
+            World-frame chunks ``[B, H, A]``.
+        """
+        return self.reference_frame.actions_to_world(actions, self.reference_frame.current_pose(obs, self.history))
 
     # ------------------------------------------------------------------ training
     def loss(
@@ -380,7 +290,7 @@ class Policy(nn.Module):
         """
         self._check_actions(actions)
         prefix = self.condition(obs, goal)
-        x0 = self.action_norm.normalize(self.actions_to_ego(actions.float(), obs)).to(prefix.dtype)
+        x0 = self.action_norm.normalize(self.labels(actions.float(), obs)).to(prefix.dtype)
         return self.edm.loss(lambda x, c: self.denoiser(x, c, prefix), x0, generator=generator).mean()
 
     def _check_actions(self, actions: Tensor) -> None:
@@ -458,7 +368,7 @@ class Policy(nn.Module):
         with torch.inference_mode():
             gen = generator if generator is not None else self._generator
             chunk = self.sample(obs, goal, generator=gen)
-            return self.actions_to_ego(self.action_norm.unnormalize(chunk.float()), obs, inverse=True)
+            return self.to_world(self.action_norm.unnormalize(chunk.float()), obs)
 
     def reset(self, seed: int | None = None) -> None:
         """Forget queued actions and observation history (call at every episode start).
@@ -469,25 +379,11 @@ class Policy(nn.Module):
         """
         self._queue = None
         self._queue_pos = 0
-        self._chunks = []
-        self._frames = []
+        self._history.reset()
+        if self._ensembler is not None:
+            self._ensembler.reset()
         if seed is not None:
             self._generator = torch.Generator(device=self.action_norm.low.device).manual_seed(seed)
-
-    def _stack_history(self, obs: Observation) -> Observation:
-        t = self.history
-        if t == 1:
-            return obs
-        if not self._frames:
-            self._frames = [obs] * t
-        elif self.memory_frame:  # the episode's first frame stays first
-            self._frames = [self._frames[0], *self._frames[2:], obs]
-        else:
-            self._frames = [*self._frames[1:], obs]
-        b = obs.batch_size
-        joined = Observation.collate(self._frames)  # frame-major: index f * B + b
-        order = (torch.arange(t)[None, :] * b + torch.arange(b)[:, None]).flatten().to(obs.device)
-        return joined[order]
 
     def select_action(self, obs: Observation, goal: Sequence[str] | str) -> Tensor:
         """One action per environment from an action queue (receding horizon).
@@ -504,21 +400,12 @@ class Policy(nn.Module):
         Returns:
             Raw actions ``[B, A]``.
         """
-        frames = self._stack_history(obs)
+        frames = self._history.push(obs)
         b = obs.batch_size
         if self._queue is not None and self._queue.shape[0] != b:
             raise ValueError(f"Policy.select_action: batch changed from {self._queue.shape[0]} to {b}; call reset()")
-        if self.temporal_ensemble is not None:
-            if self._chunks and self._chunks[0].shape[0] != b:
-                raise ValueError(
-                    f"Policy.select_action: batch changed from {self._chunks[0].shape[0]} to {b}; call reset()"
-                )
-            self._chunks = [self.predict_action_chunk(frames, goal), *self._chunks[: self.horizon - 1]]
-            # chunk j (made j steps ago) predicts this step at its index j; the oldest has rank 0
-            preds = torch.stack([c[:, j] for j, c in enumerate(self._chunks)], dim=1)  # [B, K, A]
-            rank = torch.arange(len(self._chunks) - 1, -1, -1, dtype=preds.dtype, device=preds.device)
-            w = torch.exp(-self.temporal_ensemble * rank)
-            return (preds * (w / w.sum())[None, :, None]).sum(dim=1)
+        if self._ensembler is not None:
+            return self._ensembler.add(self.predict_action_chunk(frames, goal))
         if self._queue is None or self._queue_pos >= self._queue.shape[1]:
             self._queue = self.predict_action_chunk(frames, goal)[:, : self.action_steps]
             self._queue_pos = 0

@@ -12,7 +12,8 @@ import lightning.pytorch as pl
 import torch
 from torch import Tensor, nn
 
-from fourierpc.policy.core import Policy, default_goal_encoder
+from fourierpc.policy.core import Policy
+from fourierpc.policy.parts import default_goal_encoder
 from fourierpc.types import Observation
 
 __all__ = ["DiffusionPolicy"]
@@ -38,14 +39,11 @@ class DiffusionPolicy(pl.LightningModule):
         warmup_steps: Linear warm-up steps of the learning rate.
         ema_decay: Decay of the weights' exponential moving average.
         val_seed: Seed of validation's noise (validation metrics are reproducible).
-        **policy_kwargs: The policy's hyper-parameters, declared once, in [`Policy`][fourierpc.policy.Policy]:
-            ``proprio_dim``, ``target_dim``, ``horizon``, ``history`` and ``memory_frame`` (linked from the
-            datamodule by the CLI), the transformer (``embed_dim``, ``num_blocks``, ``num_heads``, the dropouts, ``attention``),
-            EDM (``sigma_data``, ``sigma_min``, ``sigma_max``, ``noise_distribution``, ``p_mean``, ``p_std``),
-            sampling (``num_steps``, ``sampler``, ``action_steps``, ``temporal_ensemble``, ``cache_kv``) and
-            the inputs (``proprio_fourier``, ``ego_frame``, ``ego_target_dims``, ``ego_yaw``,
-            ``ego_target_yaw_dim``). The CLI lists and links them as ``model.init_args.<name>``; checkpoints
-            store them flat, as before.
+        **policy_kwargs: The policy's hyper-parameters, declared once, in [`Policy`][fourierpc.policy.Policy]'s
+            signature ([`policy_arguments`][fourierpc.policy.policy_arguments]): ``proprio_dim``, ``target_dim``,
+            ``horizon``, ``history`` and ``memory_frame`` (linked from the datamodule by the CLI), the
+            ``reference_frame`` and the ``edm`` settings (components chosen by ``class_path``), the transformer and the
+            sampling. The CLI lists them as ``model.init_args.<name>``; checkpoints store them flat.
     """
 
     def __init__(
@@ -90,7 +88,7 @@ class DiffusionPolicy(pl.LightningModule):
             return
         changed = False
         if hasattr(dm, "normalization_stats"):
-            self.model.set_normalization(dm.normalization_stats())
+            self.model.set_normalization(self._stats(dm))
             changed = True
         goal_enc = self.model.goal_encoder
         if hasattr(goal_enc, "set_vocabulary") and not goal_enc.vocabulary and getattr(dm, "goals", None):
@@ -101,7 +99,14 @@ class DiffusionPolicy(pl.LightningModule):
             self.ema_model.requires_grad_(False)
         elif changed:
             # Outside fit only the statistics (buffers) of the EMA copy are refreshed.
-            self.ema_model.set_normalization(dm.normalization_stats())
+            self.ema_model.set_normalization(self._stats(dm))
+
+    def _stats(self, dm: Any) -> dict[str, Tensor]:
+        """The datamodule's statistics, with the actions' computed in the policy's frame when it moves them."""
+        frame = self.model.reference_frame
+        if frame.moves_actions:
+            return dm.normalization_stats(frame=frame)
+        return dm.normalization_stats()
 
     @torch.no_grad()
     def update_ema(self) -> None:
@@ -153,7 +158,7 @@ class DiffusionPolicy(pl.LightningModule):
         gen = torch.Generator(device=actions.device).manual_seed(self.hparams.val_seed + batch_idx)
         loss = self.ema_model.loss(obs, actions, goal, generator=gen)
         chunk = self.ema_model.action_norm.unnormalize(self.ema_model.sample(obs, goal, generator=gen).float())
-        chunk = self.ema_model.actions_to_ego(chunk, obs, inverse=True)
+        chunk = self.ema_model.to_world(chunk, obs)
         mse = (chunk - actions.float()).pow(2).mean()
         b = actions.shape[0]
         self.log("val/loss", loss, prog_bar=True, sync_dist=True, batch_size=b)

@@ -22,12 +22,14 @@ from fourierpc.integrations.maniskill.experts import (
     record_scripted_demos,
 )
 from fourierpc.integrations.maniskill.frames import (
+    EE_POSE_KEY,
     MANISKILL_GOALS,
     MOTION_PLANNING_TASKS,
     PAPER_TASKS,
     PROPRIO_KEYS,
     TARGET_ACTORS,
     depth_frame,
+    ee_pose_from_obs,
     goal_text,
     maniskill_preprocessor,
     pointcloud_frame,
@@ -36,6 +38,7 @@ from fourierpc.integrations.maniskill.frames import (
 )
 
 __all__ = [
+    "EE_POSE_KEY",
     "MANISKILL_GOALS",
     "MOTION_PLANNING_TASKS",
     "ManiSkillDataModule",
@@ -49,6 +52,7 @@ __all__ = [
     "TARGET_ACTORS",
     "demo_path",
     "depth_frame",
+    "ee_pose_from_obs",
     "frame_cloud",
     "goal_text",
     "make_maniskill_demos",

@@ -40,6 +40,7 @@ from fourierpc.integrations.maniskill.demos import demo_path
 from fourierpc.integrations.maniskill.frames import (
     PROPRIO_KEYS,
     depth_frame,
+    ee_pose_from_obs,
     goal_text,
     maniskill_preprocessor,
     pointcloud_frame,
@@ -232,7 +233,7 @@ class ManiSkillDataModule(BaseDataModule):
             files.append([os.path.abspath(p), st.st_size, int(st.st_mtime)])
         return {
             "source": "maniskill",
-            "version": 1,
+            "version": 2,  # 2: the TCP pose is stored as ee_pose
             "files": files,
             "num_demos": self.num_demos,
             "preprocessor": self.preprocessor.params(),
@@ -294,6 +295,7 @@ class ManiSkillDataModule(BaseDataModule):
             clouds.append(cloud.numpy())
         proprio = proprio_from_obs(obs, self.proprio_keys, slice(0, t_len))
         proprio = None if proprio is None else proprio.numpy()
+        ee_pose = ee_pose_from_obs(obs, slice(0, t_len))
         actors = list(g["env_states/actors"].keys()) if "env_states/actors" in g else []
         actor = resolve_target_actor(actors, self.target_actor)
         target = np.asarray(g["env_states/actors"][actor][:t_len, :3], dtype=np.float32) if actor else None
@@ -302,6 +304,7 @@ class ManiSkillDataModule(BaseDataModule):
             actions=actions,
             proprio=proprio,
             target=target,
+            ee_pose=None if ee_pose is None else ee_pose.numpy(),
             goal=self.goal if self.goal is not None else goal_text(env_id),
             task=env_id,
             meta={

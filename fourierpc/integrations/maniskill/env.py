@@ -14,6 +14,7 @@ from fourierpc.geometry import PointCloudPreprocessor
 from fourierpc.integrations.maniskill.frames import (
     PROPRIO_KEYS,
     _as_tensor,
+    ee_pose_from_obs,
     goal_text,
     maniskill_preprocessor,
     pointcloud_frame,
@@ -170,7 +171,12 @@ class ManiSkillEnv:
             clouds.append(Observation(points=cloud[None]))
         out = Observation.collate(clouds)
         proprio = proprio_from_obs(obs, self.proprio_keys)
-        out = out.replace(proprio=None if proprio is None else proprio.reshape(self.num_envs, -1), target=self.target())
+        ee_pose = ee_pose_from_obs(obs)
+        out = out.replace(
+            proprio=None if proprio is None else proprio.reshape(self.num_envs, -1),
+            target=self.target(),
+            ee_pose=None if ee_pose is None else ee_pose.reshape(self.num_envs, 7),
+        )
         self.last_raw = {"xyzw": xyzw, "segmentation": seg, "extrinsic_cv": extr}
         return out.to(self.device)
 

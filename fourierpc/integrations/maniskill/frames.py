@@ -15,9 +15,11 @@ __all__ = [
     "MANISKILL_GOALS",
     "MOTION_PLANNING_TASKS",
     "PAPER_TASKS",
+    "EE_POSE_KEY",
     "PROPRIO_KEYS",
     "TARGET_ACTORS",
     "depth_frame",
+    "ee_pose_from_obs",
     "goal_text",
     "maniskill_preprocessor",
     "pointcloud_frame",
@@ -55,6 +57,10 @@ PROPRIO_KEYS = ("agent/qpos", "extra/tcp_pose")
 
 
 """Observation keys concatenated into ``Observation.proprio`` (9 joint positions + 7-D TCP pose)."""
+
+
+EE_POSE_KEY = "extra/tcp_pose"
+"""The observation key of the tool-centre point's pose ``[x, y, z, qw, qx, qy, qz]`` (``Observation.ee_pose``)."""
 
 
 TARGET_ACTORS = ("goal_region",)
@@ -232,6 +238,22 @@ def proprio_from_obs(
         arr = node[index] if not isinstance(node, Tensor) else node[index]
         parts.append(_as_tensor(arr, torch.float32).cpu())
     return torch.cat(parts, dim=-1)
+
+
+def ee_pose_from_obs(obs: Mapping[str, Any], index: Any = slice(None)) -> Tensor | None:
+    """The tool-centre point's pose (``extra/tcp_pose``: position and quaternion ``w, x, y, z``), if observed.
+
+    Args:
+        obs: Nested mapping or HDF5 group, as for [`proprio_from_obs`][fourierpc.integrations.maniskill.frames.proprio_from_obs].
+        index: Index applied to the first dimension (frames or envs).
+
+    Returns:
+        ``[..., 7]`` float32, or ``None`` when the task's observation has no TCP pose.
+    """
+    try:
+        return proprio_from_obs(obs, (EE_POSE_KEY,), index)
+    except KeyError:
+        return None
 
 
 def resolve_target_actor(actor_names: Sequence[str], target_actor: str | None = "auto") -> str | None:

@@ -29,10 +29,11 @@ from fourierpc.integrations.precision.scene import PrecisionConfig, goal_texts
 
 __all__ = ["PrecisionDataModule", "default_cache_root", "demo_seeds"]
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 """Bumped when the way demonstrations are generated changes (invalidates old caches).
 
-Version 2 stores the goal slot's pose as each frame's ``target`` (read only by ``observe_target`` runs)."""
+Version 2 stores the goal slot's pose as each frame's ``target`` (read only by ``observe_target`` runs); version 3 the
+peg tip's pose as ``ee_pose`` (placing the policy's [`EndEffectorFrame`][fourierpc.frames.EndEffectorFrame])."""
 
 EVAL_SEED_LIMIT = 100_000
 """Demonstration seeds start at this value, so evaluation seeds below it never replay a demonstration."""
@@ -220,6 +221,7 @@ class PrecisionDataModule(BaseDataModule):
                         points=ep.points,
                         actions=ep.actions,
                         proprio=ep.proprio,
+                        ee_pose=ep.ee_pose,
                         target=target,
                         goal=ep.goal,
                         task=PrecisionEnv.task,

@@ -295,6 +295,14 @@ class PrecisionEnv:
         s = self.state
         return np.array([s.x, s.y, s.z, math.cos(s.yaw), math.sin(s.yaw)], dtype=np.float32)
 
+    def ee_pose(self) -> np.ndarray:
+        """The peg tip's pose ``[x, y, z, qw, qx, qy, qz]`` float32 (a rotation by the yaw about the vertical)."""
+        if self.state is None:
+            raise RuntimeError("PrecisionEnv.ee_pose called before reset()")
+        s = self.state
+        half = s.yaw / 2
+        return np.array([s.x, s.y, s.z, math.cos(half), 0.0, 0.0, math.sin(half)], dtype=np.float32)
+
     def moving_boxes(self) -> Boxes:
         """The peg and end-effector body at the current pose."""
         if self.state is None:
@@ -351,10 +359,11 @@ class PrecisionEnv:
     def _observe(self) -> Observation:
         points = self.preprocessor.from_depth(self._depth(), self._k_t, self._c2w_t, generator=self._generator)
         proprio = torch.from_numpy(self.proprio())[None]
+        ee_pose = torch.from_numpy(self.ee_pose())[None]
         target = None
         if self.config.observe_target and self.scene is not None:
             target = torch.from_numpy(self.scene.goal_target())[None]
-        return Observation(points=points[None].contiguous(), proprio=proprio, target=target)
+        return Observation(points=points[None].contiguous(), proprio=proprio, target=target, ee_pose=ee_pose)
 
     def render_frame(self, camera: int = 0, size: int | None = None) -> np.ndarray:
         """A shaded colour picture of the scene (for videos and docs; never observed by the policy).

@@ -190,6 +190,7 @@ class ExpertEpisode:
         actions: Recorded actions ``[T, 4]`` float32 (the expert's noise-free actions with
             ``label="clean"``, else the executed ones).
         proprio: Proprioception before each action ``[T, 5]`` float32.
+        ee_pose: The peg tip's pose before each action ``[T, 7]`` float32 (position, quaternion).
         goal: Goal text.
         success: Whether the episode ended in success.
         meta: Episode seed, scene layout and expert style.
@@ -198,6 +199,7 @@ class ExpertEpisode:
     points: list[np.ndarray]
     actions: np.ndarray
     proprio: np.ndarray
+    ee_pose: np.ndarray
     goal: str
     success: bool
     meta: dict[str, Any]
@@ -226,12 +228,13 @@ def run_expert(
     obs = env.reset(seed=seed, goal_index=goal_index)
     rng = np.random.default_rng([int(seed), 0x5EED])
     style = expert.begin(env, rng)
-    points, actions, proprio = [], [], []
+    points, actions, proprio, poses = [], [], [], []
     success = False
     for _ in range(env.max_episode_steps):
         if observe:
             points.append(obs.points[0].numpy().astype(np.float32, copy=False))
         proprio.append(env.proprio())
+        poses.append(env.ee_pose())
         action, label = expert.act_and_label(env, rng, style)
         actions.append(label)
         if observe:
@@ -247,6 +250,7 @@ def run_expert(
         points=points,
         actions=np.stack(actions).astype(np.float32),
         proprio=np.stack(proprio).astype(np.float32),
+        ee_pose=np.stack(poses).astype(np.float32),
         goal=env.goal,
         success=success,
         meta={"seed": int(seed), "success": success, "scene": env.scene.to_dict(), "style": style},

@@ -322,7 +322,7 @@ class RoboCasaDataModule(BaseDataModule):
             files.append([os.path.abspath(p), st.st_size, int(st.st_mtime)])
         return {
             "source": "robocasa",
-            "version": 1,
+            "version": 2,  # 2: RoboCasa's base pose is stored as base_pose
             "files": files,
             "cameras": None if self.cameras is None else list(self.cameras),
             "camera_size": self.camera_size,
@@ -453,10 +453,15 @@ class RoboCasaDataModule(BaseDataModule):
             else None
         )
         goal = self.goal or robocasa_goal(env_name, ep_meta.get("lang"), self.goal_source)
+        pose = None
+        if "robot0_base_pos" in g["obs"] and "robot0_base_quat" in g["obs"]:  # RoboCasa's mobile base
+            quat = np.asarray(g["obs"]["robot0_base_quat"][:t_len], np.float32)[:, [3, 0, 1, 2]]  # xyzw -> wxyz
+            pose = np.concatenate([np.asarray(g["obs"]["robot0_base_pos"][:t_len], np.float32), quat], axis=1)
         return Episode(
             points=clouds,
             actions=actions,
             proprio=proprio,
+            base_pose=pose,
             goal=str(goal),
             task=env_name,
             meta={"source": os.path.abspath(f.filename), "demo": name},

@@ -45,7 +45,15 @@ from fourierpc.integrations.robosuite.tasks import (
 )
 from fourierpc.types import Observation
 
-__all__ = ["RoboCasaEnv", "RobosuiteEnv", "make_robosuite", "render_depth", "seed_robosuite", "warm_up_numba"]
+__all__ = [
+    "RoboCasaEnv",
+    "RobosuiteEnv",
+    "base_pose",
+    "make_robosuite",
+    "render_depth",
+    "seed_robosuite",
+    "warm_up_numba",
+]
 
 
 _WARMED: set[str] = set()  # per-process record of numba warm-ups (each process warms itself)
@@ -171,6 +179,24 @@ def _proprio(obs: dict[str, Any], keys: Sequence[str]) -> np.ndarray:
     return np.concatenate([np.asarray(obs[k], dtype=np.float32).reshape(-1) for k in keys])
 
 
+def base_pose(env: Any) -> np.ndarray:
+    """The first robot's base pose ``[x, y, z, qw, qx, qy, qz]`` float32 (world frame), read from the simulation.
+
+    Works for fixed and mobile bases alike (the pose of the robot model's root body); it places a
+    [`BaseFrame`][fourierpc.frames.BaseFrame].
+
+    Args:
+        env: A robosuite (or RoboCasa) environment.
+
+    Returns:
+        The pose, position in metres and MuJoCo's scalar-first quaternion.
+    """
+    root = env.robots[0].robot_model.root_body
+    pos = np.asarray(env.sim.data.get_body_xpos(root), dtype=np.float32)
+    quat = np.asarray(env.sim.data.get_body_xquat(root), dtype=np.float32)
+    return np.concatenate([pos, quat])
+
+
 class RobosuiteEnv:
     """A robosuite task with point clouds fused from depth cameras.
 
@@ -245,7 +271,8 @@ class RobosuiteEnv:
             torch.from_numpy(depth), torch.from_numpy(k), torch.from_numpy(t), generator=self._generator
         )
         proprio = torch.from_numpy(_proprio(obs, self.proprio_keys))[None] if self.proprio_keys else None
-        return Observation(points=cloud[None], proprio=proprio)
+        pose = torch.from_numpy(base_pose(self._env))[None]
+        return Observation(points=cloud[None], proprio=proprio, base_pose=pose)
 
     def reset(self, seed: int | None = None) -> Observation:
         """Start an episode (placements and robot noise seeded with [`seed_robosuite`][fourierpc.integrations.robosuite.env.seed_robosuite]).

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fourierpc.types import Observation
+from fourierpc.types import VECTOR_FIELDS, Observation
 
 __all__ = ["EnvBuildError", "EnvSpec", "resolve_env_spec"]
 
@@ -24,7 +24,7 @@ EnvSpec = str | Mapping[str, Any] | Callable[[], Any]
 (``{"name": "precision", "clearance": 0.003}``) or a zero-argument factory returning an env."""
 
 
-_OBS_FIELDS = ("points", "lengths", "rgb", "point_maps", "proprio", "target")
+_OBS_FIELDS = ("points", "lengths", "rgb", "point_maps", *VECTOR_FIELDS)
 
 
 class EnvBuildError(RuntimeError):
