@@ -14,10 +14,10 @@ import os
 import shutil
 import tempfile
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["atomic_folder", "atomic_path", "atomic_write_text"]
+__all__ = ["atomic_folder", "atomic_path", "atomic_write_text", "folder_lock"]
 
 
 @contextlib.contextmanager
@@ -92,3 +92,42 @@ def atomic_folder(path: str | os.PathLike[str], overwrite: bool = False) -> Iter
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+@contextlib.contextmanager
+def folder_lock(path: str | os.PathLike[str], on_wait: Callable[[Path], None] | None = None) -> Iterator[bool]:
+    """Hold an exclusive lock on ``path`` across processes while the ``with`` block runs.
+
+    The lock is an ``fcntl.flock`` on ``.<name>.lock`` beside ``path`` (the file is created and kept, never
+    removed, so that every process locks the same file). The operating system releases the lock when its
+    holder exits, even when killed, so a crash leaves no stale lock. Where ``fcntl`` is missing (Windows)
+    the block runs unlocked.
+
+    Args:
+        path: The file or folder to guard (it need not exist).
+        on_wait: Called with the lock file's path once, before blocking, when another process holds the lock.
+
+    Yields:
+        Whether the lock had to be waited for (another process held it).
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on POSIX
+        yield False
+        return
+    dst = Path(path)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    lock = dst.parent / f".{dst.name}.lock"
+    with open(lock, "a") as handle:
+        waited = False
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            waited = True
+            if on_wait is not None:
+                on_wait(lock)
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+        try:
+            yield waited
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)

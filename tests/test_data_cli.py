@@ -101,3 +101,43 @@ def test_convert(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["data", "convert", str(rec), str(tmp_path / "h5")]) == 2
     assert "already exists" in capsys.readouterr().err
     assert main(["data", "convert", str(rec), str(tmp_path / "h5"), "--overwrite"]) == 0
+
+
+@pytest.mark.parametrize("bad", ["zero", "nan"])
+def test_convert_refuses_what_check_reports_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], bad: str
+) -> None:
+    """Depth all zero or all NaN in two frames: ``data check`` errors, so ``data convert`` refuses with them."""
+    rec = make_folder(tmp_path / "rec", episodes=2, frames=3, npy_depth=True)
+    value = 0.0 if bad == "zero" else np.nan
+    for t in (1, 2):  # every camera of ep01 frames 1 and 2: no point left
+        for cam in ("left", "wrist"):
+            np.save(rec / "ep01" / "depth" / cam / f"{t:06d}.npy", np.full((12, 16), value, np.float32))
+    assert main(["data", "check", str(rec)]) == 1
+    checked = capsys.readouterr().out
+    errors = [line for line in checked.splitlines() if line.startswith("error:")]
+    assert len(errors) == 2 and "2 errors" in checked
+    out = tmp_path / "h5"
+    assert main(["data", "convert", str(rec), str(out)]) == 1
+    cap = capsys.readouterr()
+    assert "2 error(s) found by `fourierpc data check`; nothing written" in cap.err
+    for line in errors:  # the very errors check printed: file, episode, frame and key
+        assert line in cap.err
+    assert re.search(r"ep01/depth/\S+ frame 1: depth: no point left after preprocessing", cap.err), cap.err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["rec"]  # no temp folder left
+    # an existing output is kept as it was when --overwrite is refused
+    out.mkdir()
+    (out / "keep.txt").write_text("old")
+    assert main(["data", "convert", str(rec), str(out), "--overwrite"]) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h5", "rec"]
+    # warnings stay warnings: one frame with a few NaN pixels converts, and the warning is printed
+    d = np.load(rec / "ep00" / "depth" / "left" / "000000.npy")
+    d[5, 5:8] = np.nan
+    np.save(rec / "ep00" / "depth" / "left" / "000000.npy", d)
+    for t in (1, 2):
+        for cam in ("left", "wrist"):
+            np.save(rec / "ep01" / "depth" / cam / f"{t:06d}.npy", d)
+    assert main(["data", "convert", str(rec), str(tmp_path / "h5b")]) == 0
+    printed = capsys.readouterr().out
+    assert "warning: " in printed and "3 NaN/inf pixels (dropped)" in printed and "wrote 2 episodes" in printed

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -664,3 +665,332 @@ def test_bad_lerobot_folders(tmp_path: Path) -> None:
     episodes, _ = read_source(root, mapping={**LEROBOT_MAPPING, "episodes": [1]})
     assert len(episodes) == 1 and episodes[0].meta()["episode"] == 1
     scan(episodes)
+
+
+# --------------------------------------------------------------------------------------------------------
+# LeRobot v3 as lerobot's own LeRobotDataset (0.4.x) writes it
+# --------------------------------------------------------------------------------------------------------
+class _Array2D:
+    """``datasets``' ``Array2DExtensionType`` (what ``datasets.Array2D`` features are stored as), built on demand."""
+
+    _cls = None
+
+    @classmethod
+    def make(cls, shape: tuple[int, int], dtype: str):
+        import pyarrow as pa
+
+        if cls._cls is None:
+
+            class Array2DExtensionType(pa.ExtensionType):
+                def __init__(self, shape: tuple[int, ...], dtype: str) -> None:
+                    self.shape, self.value_type = tuple(shape), dtype
+                    storage = pa.list_(pa.list_(pa.from_numpy_dtype(np.dtype(dtype))))  # nested, not fixed-size
+                    pa.ExtensionType.__init__(self, storage, "datasets.features.features.Array2DExtensionType")
+
+                def __arrow_ext_serialize__(self) -> bytes:
+                    return json.dumps((self.shape, self.value_type)).encode()
+
+                @classmethod
+                def __arrow_ext_deserialize__(cls_, storage_type, serialized):  # noqa: N804
+                    return cls_(*json.loads(serialized))
+
+            cls._cls = Array2DExtensionType
+        return cls._cls(shape, dtype)
+
+
+def _encode_episode_video(path: Path, frames: list[np.ndarray], fps: int, vcodec: str) -> None:
+    """lerobot's ``encode_video_frames``: ``g=2``, ``crf=30``, ``yuv420p``, RGB frames."""
+    import av
+
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream(vcodec, fps, options={"g": "2", "crf": "30"})
+        stream.pix_fmt, stream.width, stream.height = "yuv420p", frames[0].shape[1], frames[0].shape[0]
+        for img in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+
+
+def _concatenate_videos(parts: list[Path], out_path: Path) -> None:
+    """lerobot's ``concatenate_video_files``: the ffconcat demuxer, packets copied (no re-encoding)."""
+    import av
+
+    listing = out_path.with_suffix(".ffconcat")
+    listing.write_text("ffconcat version 1.0\n" + "".join(f"file '{p.resolve()}'\n" for p in parts))
+    with av.open(str(listing), mode="r", format="concat", options={"safe": "0"}) as src:
+        with av.open(str(out_path), mode="w", options={"movflags": "faststart"}) as dst:
+            streams = {}
+            for s in src.streams:
+                if s.type == "video":
+                    streams[s.index] = dst.add_stream_from_template(template=s, opaque=True)
+                    streams[s.index].time_base = s.time_base
+            for packet in src.demux():
+                if packet.stream.index not in streams or packet.dts is None:
+                    continue
+                packet.stream = streams[packet.stream.index]
+                dst.mux(packet)
+    listing.unlink()
+
+
+def write_lerobot_native(
+    root: Path, depth_dtype: str = "uint16", vcodec: str = "libsvtav1", lengths=(4, 6), fps: int = 10
+) -> dict:
+    """A dataset laid out as ``LeRobotDataset`` 0.4.x writes it: numeric ``[H, W]`` depth, colour as a video.
+
+    ``meta/info.json`` holds every feature with dtype and shape (``observation.depth.front`` a numeric
+    ``[H, W]`` feature, as lerobot refuses 1-channel images); the data parquet is what ``datasets`` writes
+    for those features (``Array2D`` as nested lists under its extension type, 1-D features as fixed-size
+    lists, its ``huggingface`` schema metadata), one row group per episode through ``pq.ParquetWriter``;
+    each episode's video is encoded on its own with lerobot's options and the episodes concatenated by
+    packet copy into ``videos/<key>/chunk-000/file-000.mp4``.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rng = np.random.default_rng(2)
+    n = sum(lengths)
+    state = rng.normal(size=(n, 6)).astype(np.float32)
+    action = rng.normal(size=(n, 3)).astype(np.float32)
+    depth_mm = [depth_image(i) for i in range(n)]
+    if depth_dtype == "uint16":
+        depth = depth_mm
+    else:  # metres, no depth as NaN
+        depth = [
+            np.where(d > 0, d.astype(np.float32) / np.float32(1000.0), np.nan).astype(np.float32) for d in depth_mm
+        ]
+    colours = [(20 * i % 256, 128, 64) for i in range(n)]
+    vkey, dkey = "observation.images.front", "observation.depth.front"
+    feats = {
+        "action": {"dtype": "float32", "shape": [3], "names": ["x", "y", "z"]},
+        "observation.state": {"dtype": "float32", "shape": [6], "names": [f"j{i}" for i in range(6)]},
+        dkey: {"dtype": depth_dtype, "shape": [H, W], "names": ["height", "width"]},
+        vkey: {
+            "dtype": "video",
+            "shape": [64, 64, 3],
+            "names": ["height", "width", "channels"],
+            "info": {"video.height": 64, "video.width": 64, "video.codec": vcodec, "video.pix_fmt": "yuv420p"},
+        },
+        "timestamp": {"dtype": "float32", "shape": [1], "names": None},
+        "frame_index": {"dtype": "int64", "shape": [1], "names": None},
+        "episode_index": {"dtype": "int64", "shape": [1], "names": None},
+        "index": {"dtype": "int64", "shape": [1], "names": None},
+        "task_index": {"dtype": "int64", "shape": [1], "names": None},
+    }
+    depth_type = _Array2D.make((H, W), depth_dtype)
+    schema = pa.schema(
+        [
+            ("action", pa.list_(pa.float32(), 3)),
+            ("observation.state", pa.list_(pa.float32(), 6)),
+            (dkey, depth_type),
+            ("timestamp", pa.float32()),
+            ("frame_index", pa.int64()),
+            ("episode_index", pa.int64()),
+            ("index", pa.int64()),
+            ("task_index", pa.int64()),
+        ],
+        metadata={"huggingface": json.dumps({"info": {"features": {k: v for k, v in feats.items() if k != vkey}}})},
+    )
+    data = root / "data" / "chunk-000" / "file-000.parquet"
+    data.parent.mkdir(parents=True)
+    vids = root / "videos" / vkey / "chunk-000"
+    vids.mkdir(parents=True)
+    start, parts, rows = 0, [], []
+    with pq.ParquetWriter(data, schema=schema, compression="snappy", use_dictionary=True) as writer:
+        for e, k in enumerate(lengths):
+            sl = slice(start, start + k)
+            storage = pa.array([d.tolist() for d in depth[sl]], type=depth_type.storage_type)
+            table = pa.table(
+                {
+                    "action": pa.array(action[sl].tolist(), pa.list_(pa.float32(), 3)),
+                    "observation.state": pa.array(state[sl].tolist(), pa.list_(pa.float32(), 6)),
+                    dkey: pa.ExtensionArray.from_storage(depth_type, storage),
+                    "timestamp": pa.array(np.arange(k, dtype=np.float32) / fps),
+                    "frame_index": pa.array(np.arange(k)),
+                    "episode_index": pa.array(np.full(k, e)),
+                    "index": pa.array(np.arange(start, start + k)),
+                    "task_index": pa.array(np.full(k, e % 2)),
+                },
+                schema=schema,
+            )
+            writer.write_table(table)
+            part = vids / f"ep{e}.mp4"
+            _encode_episode_video(part, [np.full((64, 64, 3), c, np.uint8) for c in colours[sl]], fps, vcodec)
+            parts.append(part)
+            rows.append(
+                {
+                    "episode_index": e,
+                    "tasks": [("open the drawer", "close the drawer")[e % 2]],
+                    "length": k,
+                    "data/chunk_index": 0,
+                    "data/file_index": 0,
+                    "dataset_from_index": start,
+                    "dataset_to_index": start + k,
+                    f"videos/{vkey}/chunk_index": 0,
+                    f"videos/{vkey}/file_index": 0,
+                    f"videos/{vkey}/from_timestamp": start / fps,
+                    f"videos/{vkey}/to_timestamp": (start + k) / fps,
+                    "meta/episodes/chunk_index": 0,
+                    "meta/episodes/file_index": 0,
+                    "stats/action/mean": action[sl].mean(0).astype(np.float64).tolist(),
+                    "stats/action/count": [k],
+                }
+            )
+            start += k
+    _concatenate_videos(parts, vids / "file-000.mp4")
+    for part in parts:
+        part.unlink()
+    (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
+    pq.write_table(pa.Table.from_pylist(rows), root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    pandas_meta = {"index_columns": ["__index_level_0__"], "columns": [], "pandas_version": "2.2.3"}
+    pq.write_table(  # pandas' to_parquet of DataFrame({"task_index": ...}, index=tasks)
+        pa.table(
+            {"task_index": [0, 1], "__index_level_0__": ["open the drawer", "close the drawer"]},
+        ).replace_schema_metadata({"pandas": json.dumps(pandas_meta)}),
+        root / "meta" / "tasks.parquet",
+    )
+    info = {
+        "codebase_version": "v3.0",
+        "robot_type": "so100_follower",
+        "total_episodes": len(lengths),
+        "total_frames": n,
+        "total_tasks": 2,
+        "chunks_size": 1000,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "fps": fps,
+        "splits": {"train": f"0:{len(lengths)}"},
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        "features": feats,
+    }
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+    return {
+        "state": state,
+        "action": action,
+        "depth_mm": depth_mm,
+        "depth": depth,
+        "colours": colours,
+        "lengths": lengths,
+    }
+
+
+NATIVE_MAPPING = {
+    "cameras": {
+        "front": {
+            "depth": "observation.depth.front",
+            "rgb": "observation.images.front",
+            "intrinsics": intrinsics().tolist(),
+            "extrinsics": look_down(0.1, 0.2, 0.9, 0.5).tolist(),
+        }
+    },
+}
+
+
+def _check_native(files: list[Path], w: dict, colour_tol: int = 12) -> None:
+    start = 0
+    for f, n, goal in zip(files, w["lengths"], ("open the drawer", "close the drawer"), strict=True):
+        with H5Episode(f) as ep:
+            assert ep.meta()["goal"] == goal
+            np.testing.assert_array_equal(ep.array("actions"), w["action"][start : start + n])
+            np.testing.assert_array_equal(ep.array("states"), w["state"][start : start + n])
+            for t in range(n):
+                cloud, _ = preprocess_frame(ep, t, no_downsampling())
+                ref = unproject(w["depth_mm"][start + t], intrinsics(), look_down(0.1, 0.2, 0.9, 0.5))
+                np.testing.assert_allclose(cloud, ref, atol=2e-5)
+                colour = ep.rgb("front", t)[32, 32].astype(int)
+                assert np.abs(colour - np.array(w["colours"][start + t])).max() <= colour_tol
+        start += n
+
+
+@pytest.mark.parametrize(
+    ("depth_dtype", "vcodec"),
+    [("uint16", "libsvtav1"), ("float32", "libsvtav1"), ("uint16", "h264"), ("float32", "hevc")],
+)
+def test_lerobot_native_layout_converts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], depth_dtype: str, vcodec: str
+) -> None:
+    """Numeric [H, W] depth (uint16 mm / float32 m, unit by dtype) and AV1 / H.264 / HEVC colour, via the CLI."""
+    from fourierpc.cli.main import main
+
+    root = tmp_path / "so100_drawer"
+    w = write_lerobot_native(root, depth_dtype, vcodec)
+    mapping = write_mapping(tmp_path / "lr.yaml", NATIVE_MAPPING)
+    before = tree_hash(root)
+    out = tmp_path / "rec"
+    assert main(["data", "convert", "--from", "lerobot", str(root), "--out", str(out), "--mapping", str(mapping)]) == 0
+    printed = capsys.readouterr().out
+    assert "wrote 2 episodes" in printed and tree_hash(root) == before
+    if depth_dtype == "float32":  # the NaN pixels (no depth) are warnings, not errors
+        assert "2 NaN/inf pixels (dropped)" in printed
+    _check_native(sorted(out.glob("*.h5")), w)
+    with H5Episode(sorted(out.glob("*.h5"))[0]) as ep:
+        assert ep.depth("front", 0).dtype == (np.uint16 if depth_dtype == "uint16" else np.float32)
+
+
+def test_lerobot_native_layout_trains_and_reads_with_datasets_loaded(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """AV1 colour and uint16 depth: converted by the CLI, then a one-batch ``real.yaml`` fit on the recording."""
+    import pyarrow as pa
+
+    from fourierpc.cli.main import main
+
+    root = tmp_path / "so100_drawer"
+    w = write_lerobot_native(root, "uint16", "libsvtav1")
+    mapping = write_mapping(tmp_path / "lr.yaml", NATIVE_MAPPING)
+    # with `datasets` imported its extension type is registered, and pyarrow hands back extension arrays
+    ext = _Array2D.make((H, W), "uint16")
+    pa.register_extension_type(ext)
+    try:
+        episodes, _ = read_source(root, mapping=mapping)
+        np.testing.assert_array_equal(episodes[1].depth("front", 2), w["depth_mm"][w["lengths"][0] + 2])
+    finally:
+        pa.unregister_extension_type(ext.extension_name)
+    out = tmp_path / "rec"
+    assert main(["data", "convert", "--from", "lerobot", str(root), "--out", str(out), "--mapping", str(mapping)]) == 0
+    monkeypatch.chdir(tmp_path)
+    tiny_fit(tmp_path, f"--data.init_args.recording_dir={out}", "--data.init_args.image_size=32")
+
+
+def test_lerobot_native_layout_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """All-NaN float depth is refused by convert (nothing written); a bad depth shape or unit gets one message."""
+    from fourierpc.cli.main import main
+
+    root = tmp_path / "so100_drawer"
+    write_lerobot_native(root, "float32", "libsvtav1", lengths=(3, 3))
+    info = json.loads((root / "meta" / "info.json").read_text())
+    mapping = write_mapping(tmp_path / "lr.yaml", NATIVE_MAPPING)
+    m = {"cameras": {"front": {**NATIVE_MAPPING["cameras"]["front"], "depth_unit": -1}}}
+    with pytest.raises(MappingError, match=r"cameras.front.depth_unit: metres per stored unit, must be > 0"):
+        read_source(root, mapping=m)
+    m = {"cameras": {"front": {**NATIVE_MAPPING["cameras"]["front"], "depth": "observation.state"}}}
+    with pytest.raises(MappingError, match=r"'observation.state' has shape \[6\]; a numeric depth feature must be"):
+        read_source(root, mapping=m)
+    bad = dict(info)
+    bad["features"] = {**info["features"], "observation.depth.front": {"dtype": "float32", "shape": [H, W + 1]}}
+    (root / "meta" / "info.json").write_text(json.dumps(bad))
+    episodes, _ = read_source(root, mapping=mapping)
+    with pytest.raises(RecordingError, match=r"episode 0, frame 0: .*values for the shape \[12, 17\]"):
+        episodes[0].depth("front", 0)
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    # every depth value of episode 1 NaN: `data check` reports errors, so `data convert` refuses them
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = root / "data" / "chunk-000" / "file-000.parquet"
+    table = pq.read_table(data)
+    col = table.column("observation.depth.front").combine_chunks()
+    rows = col.to_pylist()
+    ep = table.column("episode_index").to_pylist()
+    rows = [[[float("nan")] * W] * H if e == 1 else r for r, e in zip(rows, ep, strict=True)]
+    index = table.schema.get_field_index("observation.depth.front")
+    table = table.set_column(index, table.schema.field(index), pa.array(rows, type=col.type))
+    pq.write_table(table, data)
+    out = tmp_path / "rec"
+    assert main(["data", "check", "--from", "lerobot", str(root), "--mapping", str(mapping)]) == 1
+    assert main(["data", "convert", "--from", "lerobot", str(root), "--out", str(out), "--mapping", str(mapping)]) == 1
+    err = capsys.readouterr().err
+    assert "3 error(s) found by `fourierpc data check`; nothing written" in err
+    assert re.search(r"so100_drawer#episode1:observation.depth.front frame 2: depth: no point left", err), err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["lr.yaml", "so100_drawer"]

@@ -316,3 +316,66 @@ def test_memory_frame_puts_the_episodes_first_frame_first(tmp_path: Path) -> Non
             assert s["proprio"].shape == (3, 3)
     with pytest.raises(ValueError, match="memory_frame needs history >= 2"):
         ToyDataModule(str(tmp_path / "cache"), history=1, memory_frame=True)
+
+
+class CountingDataModule(ToyDataModule):
+    """A toy source whose build is slow and leaves one line per build in ``<cache>.builds`` (any process)."""
+
+    def build_cache(self, writer: EpisodeWriter) -> None:
+        import os
+        import time
+
+        with open(f"{self.cache_dir}.builds", "a") as f:
+            f.write(f"{os.getpid()}\n")
+        time.sleep(1.5)  # long enough for the other process to arrive while this one builds
+        super().build_cache(writer)
+
+
+_RACER = """
+import sys, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from test_data_module import CountingDataModule
+cache, me = sys.argv[2], sys.argv[3]
+dm = CountingDataModule(cache, num_episodes=4, num_workers=0)
+Path(cache + "." + me + ".ready").touch()
+while not Path(cache + ".go").exists():
+    time.sleep(0.01)
+dm.prepare_data()
+dm.setup("fit")
+print("episodes", dm.cache.num_episodes, "frames", dm.cache.num_frames, flush=True)
+"""
+
+
+def test_two_processes_build_a_missing_cache_once(tmp_path: Path) -> None:
+    """Two fits on one empty cache: one builds it under the lock, the other waits (and says so), then uses it."""
+    import subprocess
+    import sys
+    import time
+
+    cache = tmp_path / "cache"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _RACER, str(Path(__file__).parent), str(cache), name],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for name in ("a", "b")
+    ]
+    deadline = time.monotonic() + 240
+    while not all((tmp_path / f"cache.{n}.ready").exists() for n in "ab"):  # both imported: start together
+        assert time.monotonic() < deadline and all(p.poll() is None for p in procs), [p.communicate() for p in procs]
+        time.sleep(0.05)
+    (tmp_path / "cache.go").touch()
+    outputs = [p.communicate(timeout=240)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outputs
+    builds = (tmp_path / "cache.builds").read_text().split()
+    assert len(builds) == 1, outputs  # built once, by one of the two
+    expected = f"episodes 4 frames {sum(6 + i % 3 for i in range(4))}"
+    assert all(expected in out for out in outputs), outputs
+    waiter = [out for p, out in zip(procs, outputs, strict=True) if str(p.pid) not in builds]
+    assert len(waiter) == 1 and "Waiting for another process building the episode cache" in waiter[0], outputs
+    assert "another process built" in waiter[0]
+    assert EpisodeCache.is_valid(cache) and (tmp_path / ".cache.lock").is_file()
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]  # no build left behind

@@ -298,8 +298,21 @@ def _parser() -> argparse.ArgumentParser:
         help="source format (default: detected)",
     )
     p.add_argument("--mapping", default=None, help="mapping YAML: which topic/key is which camera, state, action")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="every frame must keep points under this config's preprocessing (default: real-robot defaults, as "
+        "`data check`)",
+    )
     p.add_argument("--overwrite", action="store_true")
     return parser
+
+
+def _print_problems(problems: list[Any], limit: int = 50) -> None:
+    for problem in problems[:limit]:
+        print(problem)
+    if len(problems) > limit:
+        print(f"... and {len(problems) - limit} more")
 
 
 def data_main(argv: list[str]) -> int:
@@ -309,8 +322,8 @@ def data_main(argv: list[str]) -> int:
         argv: Arguments after ``data``.
 
     Returns:
-        Exit code: 0 on success, 1 when the data is unusable (``check`` finds errors, a damaged cache or
-        recording), 2 on bad arguments.
+        Exit code: 0 on success, 1 when the data is unusable (``check`` finds errors, ``convert`` refuses a
+        source with ``check``'s errors, a damaged cache or recording), 2 on bad arguments.
     """
     args = _parser().parse_args(argv)
     from fourierpc.geometry import EmptyCloudError
@@ -344,18 +357,18 @@ def data_main(argv: list[str]) -> int:
             return 2
         from fourierpc.integrations.real.imports import convert, detect_format
 
+        pre = _config_preprocessor(args.config) if args.config else True
         fmt = args.source_format or detect_format(args.src) or "folder"
         if fmt == "folder":
             from fourierpc.integrations.real import convert_folder
 
-            files = convert_folder(args.src, out, overwrite=args.overwrite)
+            found: list[Any] = []
+            files = convert_folder(args.src, out, overwrite=args.overwrite, preprocessor=pre, warnings=found)
+            _print_problems(found)
             print(f"wrote {len(files)} episodes to {out}")
             return 0
-        files, report = convert(args.src, out, fmt, args.mapping, overwrite=args.overwrite)
-        for problem in report.problems[:50]:
-            print(problem)
-        if len(report.problems) > 50:
-            print(f"... and {len(report.problems) - 50} more")
+        files, report = convert(args.src, out, fmt, args.mapping, overwrite=args.overwrite, preprocessor=pre)
+        _print_problems(report.problems)
         print(report.summary())
         print(f"wrote {len(files)} episodes to {out}")
         return 0

@@ -183,21 +183,36 @@ class BaseDataModule(pl.LightningDataModule):
 
     # ----- Lightning hooks -----
     def prepare_data(self) -> None:
-        """Build the cache when it is missing, torn or stamped with other parameters (never reused stale)."""
+        """Build the cache when it is missing, torn or stamped with other parameters (never reused stale).
+
+        The build holds an inter-process lock (``.<cache name>.lock`` beside the cache folder): a second
+        process (another fit started at the same time) says that it waits, waits, then uses the cache the
+        first one built instead of building it again.
+        """
         if type(self).cache_params is BaseDataModule.cache_params:
             if not EpisodeCache.is_valid(self.cache_dir):
                 raise self._no_source_error()
             return
         params = self.cache_params()
-        reason = EpisodeCache.invalid_reason(self.cache_dir, params)
-        if reason is None:
+        if EpisodeCache.invalid_reason(self.cache_dir, params) is None:
             return
-        if Path(self.cache_dir).exists():
-            from lightning.pytorch.utilities import rank_zero_info
+        from lightning.pytorch.utilities import rank_zero_info
 
-            rank_zero_info(f"Rebuilding the episode cache: {reason}")
-        with EpisodeWriter(self.cache_dir, params) as writer:
-            self.build_cache(writer)
+        from fourierpc._io import folder_lock
+
+        def on_wait(lock: Path) -> None:
+            rank_zero_info(f"Waiting for another process building the episode cache {self.cache_dir} (lock {lock})")
+
+        with folder_lock(self.cache_dir, on_wait) as waited:
+            reason = EpisodeCache.invalid_reason(self.cache_dir, params)  # again: it may have been built meanwhile
+            if reason is None:
+                if waited:
+                    rank_zero_info(f"Using the episode cache {self.cache_dir} another process built")
+                return
+            if Path(self.cache_dir).exists():
+                rank_zero_info(f"Rebuilding the episode cache: {reason}")
+            with EpisodeWriter(self.cache_dir, params) as writer:
+                self.build_cache(writer)
 
     def setup(self, stage: str | None = None) -> None:
         """Open the cache, split it by episode and compute normalisation statistics on the train split.

@@ -11,7 +11,7 @@
 * [`RealRobotDataModule`][fourierpc.integrations.real.RealRobotDataModule] (`datamodule.py`).
 """
 
-from fourierpc.integrations.real.check import Problem, check_clouds, check_episode
+from fourierpc.integrations.real.check import CheckRefused, Problem, check_clouds, check_episode
 from fourierpc.integrations.real.convert import convert_folder
 from fourierpc.integrations.real.datamodule import RealRobotDataModule
 from fourierpc.integrations.real.format import (
@@ -27,6 +27,7 @@ from fourierpc.integrations.real.recording import check_recording, open_recordin
 from fourierpc.integrations.real.writer import write_h5_episode
 
 __all__ = [
+    "CheckRefused",
     "EpisodeSource",
     "FolderEpisode",
     "H5Episode",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -16,7 +17,7 @@ from fourierpc.geometry import EmptyCloudError, PointCloudPreprocessor
 from fourierpc.integrations.real.format import EpisodeSource, RecordingError
 from fourierpc.integrations.real.preprocess import preprocess_frame
 
-__all__ = ["Problem", "check_clouds", "check_episode"]
+__all__ = ["CheckRefused", "Problem", "RecordingCheck", "check_clouds", "check_episode"]
 
 
 @dataclass(frozen=True)
@@ -204,13 +205,104 @@ def check_clouds(
     except (RecordingError, IndexError):
         return problems
     gen = torch.Generator().manual_seed(0)
+    try:
+        cams = [] if source.has_points() else list(cameras if cameras is not None else source.cameras())
+    except RecordingError:
+        cams = []
+
+    def files(t: int) -> str:  # the frame's depth files (or cloud), every camera fused into the cloud
+        return ", ".join(source.where("depth", c, t) for c in cams) if cams else source.where("points", None, t)
+
     for t in range(t_len):
         try:
             preprocess_frame(source, t, preprocessor, cameras, gen)
         except EmptyCloudError as err:
-            problems.append(Problem(source.where("depth"), "depth", f"no point left after preprocessing: {err}", t))
+            problems.append(Problem(files(t), "depth", f"no point left after preprocessing: {err}", t))
         except RecordingError:
             continue  # reported by check_episode
         if len(problems) > 200:
             break
     return problems
+
+
+class CheckRefused(RecordingError):
+    """A source refused because ``data check`` finds errors in it; nothing was written.
+
+    Args:
+        source: The source refused.
+        problems: Every problem found (errors and warnings); the message lists the errors.
+        shown: How many errors the message lists.
+
+    Attributes:
+        problems: Every problem found.
+        errors: The errors among them.
+    """
+
+    def __init__(self, source: str, problems: Sequence[Problem], shown: int = 20) -> None:
+        self.problems = list(problems)
+        self.errors = [p for p in self.problems if p.severity == "error"]
+        lines = [f"{source}: {len(self.errors)} error(s) found by `fourierpc data check`; nothing written:"]
+        lines += [f"  {p}" for p in self.errors[:shown]]
+        if len(self.errors) > shown:
+            lines.append(f"  ... and {len(self.errors) - shown} more (`fourierpc data check {source}` lists them all)")
+        super().__init__("\n".join(lines))
+
+
+class RecordingCheck:
+    """``data check``'s checks, episode by episode: what ``data check`` reports and ``data convert`` refuses on.
+
+    Each episode gets [`check_episode`][fourierpc.integrations.real.check_episode], then (when it has no
+    error and a preprocessor is given) [`check_clouds`][fourierpc.integrations.real.check.check_clouds],
+    then the check that it agrees with the first episode on cameras and action and state sizes.
+
+    Args:
+        preprocessor: The preprocessing to check the frames with, or ``None`` to skip that check.
+
+    Attributes:
+        problems: Every problem found so far, in order.
+    """
+
+    def __init__(self, preprocessor: PointCloudPreprocessor | None) -> None:
+        self.preprocessor = preprocessor
+        self.problems: list[Problem] = []
+        self._ref: dict[str, Any] | None = None
+
+    @property
+    def errors(self) -> list[Problem]:
+        """The errors among [`problems`][fourierpc.integrations.real.check.RecordingCheck]."""
+        return [p for p in self.problems if p.severity == "error"]
+
+    def add(self, problem: Problem) -> None:
+        """Record a problem found elsewhere (e.g. a source that cannot be read)."""
+        self.problems.append(problem)
+
+    def episode(self, source: EpisodeSource) -> list[Problem]:
+        """Check one episode (open) and record its problems.
+
+        Args:
+            source: The episode.
+
+        Returns:
+            The episode's problems (also appended to ``problems``).
+        """
+        found = check_episode(source)
+        if self.preprocessor is not None and not any(p.severity == "error" for p in found):
+            found += check_clouds(source, self.preprocessor)
+        try:
+            sig = {
+                "cameras": source.cameras(),
+                "action_dim": source.shape("actions")[1:],
+                "state_dim": source.shape("states")[1:],
+            }
+        except (RecordingError, IndexError):
+            sig = None
+        if sig is not None and self._ref is None:
+            self._ref = sig
+        elif sig is not None and self._ref is not None:
+            for key, value in sig.items():
+                if value != self._ref[key]:
+                    found.append(
+                        Problem(source.name, key, f"{value} differs from the first episode's {self._ref[key]}")
+                    )
+        self.problems += found
+        return found

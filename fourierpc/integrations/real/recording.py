@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from fourierpc.geometry import PointCloudPreprocessor
-from fourierpc.integrations.real.check import Problem, check_clouds, check_episode
+from fourierpc.integrations.real.check import Problem, RecordingCheck
 from fourierpc.integrations.real.format import EpisodeSource, FolderEpisode, H5Episode, RecordingError
 from fourierpc.integrations.real.preprocess import default_preprocessor
 
@@ -94,34 +94,17 @@ def check_recording(
         return [Problem(str(path), "recording", str(err))]
     if preprocessor is True:
         preprocessor = default_preprocessor()
-    problems: list[Problem] = []
-    ref: dict[str, Any] | None = None
+    check = RecordingCheck(preprocessor if isinstance(preprocessor, PointCloudPreprocessor) else None)
     for ep in episodes:
         if isinstance(ep, LazyEpisode):
             try:
                 ep.loaded  # noqa: B018 - read the bag once; a source error is one problem, not one per key
             except RecordingError as err:
-                problems.append(Problem(ep.name, "source", str(err)))
+                check.add(Problem(ep.name, "source", str(err)))
                 continue
         with ep:
-            found = check_episode(ep)
-            problems += found
-            if isinstance(preprocessor, PointCloudPreprocessor) and not any(p.severity == "error" for p in found):
-                problems += check_clouds(ep, preprocessor)
-            try:
-                sig = {
-                    "cameras": ep.cameras(),
-                    "action_dim": ep.shape("actions")[1:],
-                    "state_dim": ep.shape("states")[1:],
-                }
-            except (RecordingError, IndexError):
-                continue
-            if ref is None:
-                ref = sig
-            else:
-                for key, value in sig.items():
-                    if value != ref[key]:
-                        problems.append(Problem(ep.name, key, f"{value} differs from the first episode's {ref[key]}"))
+            check.episode(ep)
+    problems = check.problems
     if report is not None:
         problems += report.problems
     return problems

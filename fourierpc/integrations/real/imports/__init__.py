@@ -22,7 +22,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from fourierpc._io import atomic_folder
+from fourierpc.geometry import PointCloudPreprocessor
+from fourierpc.integrations.real.check import CheckRefused
 from fourierpc.integrations.real.format import EpisodeSource, RecordingError, output_outside
 from fourierpc.integrations.real.imports._common import (
     ArrayEpisode,
@@ -32,7 +33,7 @@ from fourierpc.integrations.real.imports._common import (
     MappingError,
     load_mapping,
 )
-from fourierpc.integrations.real.writer import write_h5_episode
+from fourierpc.integrations.real.writer import write_checked
 
 __all__ = [
     "FORMATS",
@@ -159,11 +160,14 @@ def convert(
     fmt: str | None = None,
     mapping: MappingLike = None,
     overwrite: bool = False,
+    preprocessor: PointCloudPreprocessor | None | bool = True,
 ) -> tuple[list[Path], ImportReport]:
     """Convert a source to the recording format (``episode_000000.h5``, ``episode_000001.h5``, ...), with a progress bar.
 
-    The source is only read; the output is built in a temporary sibling folder and renamed when every
-    episode converted, so a failure leaves no partial output.
+    The source is only read. Every episode gets ``fourierpc data check``'s checks first and the conversion
+    is refused (listing every error) if one has an error, e.g. a frame whose depth is all zero or all NaN.
+    The output is built in a temporary sibling folder and renamed when every episode converted, so a
+    refusal or failure leaves no partial output.
 
     Args:
         src: The source (see [`read_source`][fourierpc.integrations.real.imports.read_source]).
@@ -171,20 +175,27 @@ def convert(
         fmt: The source format (default: detected).
         mapping: The mapping YAML (or dict).
         overwrite: Replace an existing ``out``.
+        preprocessor: The preprocessing every frame must keep points under; ``True``: ``default_preprocessor()``
+            (what ``data check`` uses); ``False`` / ``None``: skip that check.
 
     Returns:
-        The files written and the report of what was dropped and why.
+        The files written and the report of what was dropped and why (``data check``'s warnings added).
 
     Raises:
+        CheckRefused: If the episodes have errors (a ``RecordingError`` naming file, episode, frame and key).
         RecordingError: On a malformed source (file, topic/key and time named) or an output inside it.
         FileExistsError: If ``out`` exists and ``overwrite`` is false.
     """
-    from tqdm.auto import tqdm
+    from fourierpc.integrations.real.preprocess import default_preprocessor
 
     src_path, dst = output_outside(src, out, overwrite)
     episodes, report = read_source(src_path, fmt, mapping)
-    with atomic_folder(dst, overwrite=overwrite) as tmp:
-        for i, ep in enumerate(tqdm(episodes, desc=f"convert {fmt or detect_format(src_path)}", unit="episode")):
-            with ep:
-                write_h5_episode(tmp / f"episode_{i:06d}.h5", ep)
-    return sorted(dst.glob("*.h5")), report
+    pre = default_preprocessor() if preprocessor is True else (preprocessor or None)
+    desc = f"convert {fmt or detect_format(src_path)}"
+    try:
+        files, warnings = write_checked(src_path, episodes, dst, pre, overwrite=overwrite, desc=desc)
+    except CheckRefused as err:
+        err.problems += report.problems
+        raise
+    report.problems += warnings
+    return files, report

@@ -1,20 +1,31 @@
 """LeRobot datasets (v3 layout) into episodes, read with ``pyarrow`` and ``av`` (no ``lerobot`` install).
 
-The layout read::
+The layout read (what lerobot's ``LeRobotDataset`` writes, 0.4.x)::
 
-    meta/info.json                       codebase_version "v3.x", fps, features, data_path, video_path
+    meta/info.json                       codebase_version "v3.x", fps, features (dtype, shape), data_path, video_path
     meta/tasks.parquet                   task text -> task_index
     meta/episodes/chunk-*/file-*.parquet per episode: length, video file and from_timestamp per video key
     data/chunk-*/file-*.parquet          one row per frame: episode_index, frame_index, timestamp,
-                                         task_index, observation.state, action, image columns
-    videos/<key>/chunk-*/file-*.mp4      several episodes back to back
+                                         task_index, observation.state, action, numeric and image columns
+    videos/<key>/chunk-*/file-*.mp4      several episodes back to back (AV1 by default, or H.264 / HEVC)
+
+Depth is read from any of three kinds of feature:
+
+* a numeric feature of shape ``[H, W]`` (or ``[H, W, 1]``) in the data parquet, ``uint16`` millimetres or
+  ``float32`` metres: what lerobot itself can record (its image and video features take 3 channels only);
+  it is stored as nested lists (``datasets``' ``Array2D``), read here without ``datasets``;
+* an ``image`` feature (a 16-bit PNG in the parquet);
+* a ``video`` feature (gray or gray16 frames; lossy).
+
+``depth_unit`` (metres per stored unit) defaults to the dtype's convention, as for ROS bags: integers are
+millimetres (0.001), floating point values metres (1.0); give it to override.
 
 LeRobot stores no camera calibration, so the mapping YAML gives it::
 
     cameras:
       front:
-        depth: observation.images.front_depth   # an image (PNG) or video feature holding depth
-        depth_unit: 0.001                       # metres per stored unit (0.001: millimetres)
+        depth: observation.depth.front          # a numeric [H, W] feature, an image (PNG) or a video feature
+        depth_unit: null                        # metres per stored unit (default: 0.001 for integers, 1.0 for floats)
         rgb: observation.images.front           # optional, image or video feature
         intrinsics: [[615, 0, 320], [0, 615, 240], [0, 0, 1]]
         extrinsics: [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]   # or a feature of 16 numbers per frame
@@ -49,12 +60,17 @@ from fourierpc.integrations.real.imports._common import (
     tree_signature,
 )
 
-__all__ = ["LEROBOT_MAPPING", "is_lerobot", "read_lerobot"]
+__all__ = ["LEROBOT_MAPPING", "NUMERIC_DTYPES", "is_lerobot", "read_lerobot"]
+
+NUMERIC_DTYPES = frozenset(
+    {"uint8", "uint16", "uint32", "int8", "int16", "int32", "int64", "float16", "float32", "float64"}
+)
+"""Feature dtypes read as numbers from the data parquet (depth ``[H, W]``, colour ``[H, W, 3]``)."""
 
 LEROBOT_MAPPING: dict[str, Any] = {
     "cameras": {
         "depth": REQUIRED,
-        "depth_unit": 0.001,
+        "depth_unit": None,
         "rgb": None,
         "intrinsics": REQUIRED,
         "extrinsics": REQUIRED,
@@ -176,7 +192,12 @@ def read_lerobot(
     if not m["cameras"]:
         raise MappingError(f"{where_map}: cameras: at least one camera with a depth feature is required")
     used = [m["actions"]] + ([m["states"]] if m["states"] else [])
-    for spec in m["cameras"].values():
+    for cam, spec in m["cameras"].items():
+        unit = spec["depth_unit"]
+        if unit is not None and (isinstance(unit, bool) or not isinstance(unit, int | float) or not unit > 0):
+            raise MappingError(
+                f"{where_map}: cameras.{cam}.depth_unit: metres per stored unit, must be > 0, got {unit!r}"
+            )
         used += [spec["depth"]] + ([spec["rgb"]] if spec["rgb"] else [])
         if isinstance(spec["extrinsics"], str):
             used.append(spec["extrinsics"])
@@ -277,21 +298,25 @@ def _frames(
     fps: float,
     depth_spec: Mapping[str, Any] | None,
 ) -> Callable[[int], np.ndarray]:
-    """A frame reader for one image or video feature of one episode (depth converted to millimetres)."""
+    """A frame reader for one numeric, image or video feature of one episode (depth converted to millimetres)."""
     dtype = features[key]["dtype"]
-    scale = None if depth_spec is None else float(depth_spec["depth_unit"]) * 1000.0  # stored unit -> mm
+    unit = None if depth_spec is None else depth_spec["depth_unit"]
 
     def to_output(img: np.ndarray) -> np.ndarray:
-        if scale is None:
+        if depth_spec is None:
             if img.ndim == 2:
                 img = np.repeat(img[..., None], 3, axis=2)
             return np.ascontiguousarray(img[..., :3]).astype(np.uint8)
         if img.ndim == 3:
             img = img[..., 0]
+        metres = float(unit) if unit is not None else (1.0 if np.issubdtype(img.dtype, np.floating) else 0.001)
+        scale = metres * 1000.0  # stored unit -> mm
         if img.dtype == np.uint16 and abs(scale - 1.0) < 1e-12:
             return img
         return img.astype(np.float32) * np.float32(scale)
 
+    if dtype in NUMERIC_DTYPES:
+        return _numeric(root, features, key, sub, episode, to_output, depth_spec is not None)
     if dtype == "image":
         cells = sub.column(key).to_pylist()
 
@@ -302,7 +327,10 @@ def _frames(
 
         return image
     if dtype != "video":
-        raise MappingError(f"{root}: feature {key!r} has dtype {dtype!r}; an image or video feature is needed")
+        raise MappingError(
+            f"{root}: feature {key!r} has dtype {dtype!r}; a numeric ({', '.join(sorted(NUMERIC_DTYPES))}), "
+            "image or video feature is needed"
+        )
     row = ep_meta.get(episode)
     if row is None:
         raise RecordingError(f"{root / 'meta' / 'episodes'}: no entry for episode {episode} (needed for {key!r})")
@@ -327,3 +355,52 @@ def _frames(
         return to_output(videos.frame(file, start + float(stamps[t]), is_depth, fps))
 
     return video
+
+
+def _numeric(
+    root: Path,
+    features: dict[str, Any],
+    key: str,
+    sub: Any,
+    episode: int,
+    to_output: Callable[[np.ndarray], np.ndarray],
+    depth: bool,
+) -> Callable[[int], np.ndarray]:
+    """A frame reader for a numeric image feature: one nested-list cell (``datasets``' ``Array2D``/``3D``) per row."""
+    import pyarrow as pa
+
+    shape = tuple(int(n) for n in features[key].get("shape") or ())
+    ok = (len(shape) == 2 or (len(shape) == 3 and shape[-1] == 1)) if depth else (len(shape) == 3 and shape[-1] == 3)
+    if not ok:
+        want = "[H, W] (or [H, W, 1])" if depth else "[H, W, 3]"
+        raise MappingError(
+            f"{root}: feature {key!r} has shape {list(shape)}; a numeric {'depth' if depth else 'colour'} feature must be {want}"
+        )
+    column = sub.column(key).combine_chunks()
+    if isinstance(column.type, pa.ExtensionType):  # datasets' ArrayXD type, when datasets is imported
+        column = column.storage
+    size = int(np.prod(shape))
+
+    def frame(t: int) -> np.ndarray:
+        where = f"{root / 'data'}: {key}, episode {episode}, frame {t}"
+        if not 0 <= t < len(column):
+            raise RecordingError(f"{root}#episode{episode}: {key}: {len(column)} frames, frame {t} missing")
+        cell = column.slice(t, 1)
+        if cell.null_count:
+            raise RecordingError(f"{where}: cell is null")
+        values = cell
+        try:
+            while (
+                pa.types.is_list(values.type)
+                or pa.types.is_fixed_size_list(values.type)
+                or pa.types.is_large_list(values.type)
+            ):
+                values = values.flatten()
+            arr = values.to_numpy(zero_copy_only=False)
+        except (pa.ArrowException, ValueError) as err:
+            raise RecordingError(f"{where}: not a nested list of numbers ({err})") from err
+        if arr.size != size:
+            raise RecordingError(f"{where}: {arr.size} values for the shape {list(shape)} in meta/info.json")
+        return to_output(arr.reshape(shape))
+
+    return frame
