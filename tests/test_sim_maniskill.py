@@ -6,6 +6,7 @@ Slow: boots the real simulator (Vulkan lavapipe on CPU, see .ci/setup-sim.sh).
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -92,10 +93,45 @@ def test_depth_mode_unprojection_matches_maniskill_pointcloud(env) -> None:
 
 
 def test_scripted_pokecube_expert_succeeds(tmp_path) -> None:
-    from fourierpc.integrations.maniskill import record_scripted_demos
+    from fourierpc.integrations.maniskill import record_seeds
 
-    stats = record_scripted_demos("PokeCube-v1", 2, tmp_path / "poke.h5", max_attempts=6)
-    assert stats["successes"] == 2 and (tmp_path / "poke.json").is_file()
+    ok = record_seeds("PokeCube-v1", range(4), tmp_path / "poke.h5")
+    assert len(ok) >= 2 and (tmp_path / "poke.json").is_file()
+    meta = json.loads((tmp_path / "poke.json").read_text())
+    assert [e["episode_seed"] for e in meta["episodes"]] == ok
+
+
+def _trajectories(path) -> list[np.ndarray]:  # noqa: ANN001
+    import h5py
+
+    with h5py.File(path) as f:
+        return [np.asarray(f[f"traj_{i}/actions"]) for i in range(len(f))]
+
+
+def test_demos_on_two_workers_are_the_one_workers_and_resume(tmp_path) -> None:
+    """The same seeds, episodes and replayed actions whatever the number of workers; done shards are kept."""
+    from fourierpc.integrations.maniskill import make_maniskill_demos_many
+
+    kw = dict(num=3, shard_size=2, progress=False)
+    one = make_maniskill_demos_many(["PushCube-v1"], out_dir=tmp_path / "one", workers=1, **kw)["PushCube-v1"]
+    two = make_maniskill_demos_many(["PushCube-v1"], out_dir=tmp_path / "two", workers=2, **kw)["PushCube-v1"]
+    seeds = [
+        [e["episode_seed"] for e in json.loads(Path(r["replayed"]).with_suffix(".json").read_text())["episodes"]]
+        for r in (one, two)
+    ]
+    assert seeds[0] == seeds[1] and len(seeds[0]) == 3
+    for a, b in zip(_trajectories(one["replayed"]), _trajectories(two["replayed"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert (one["attempts"], one["success_rate"]) == (two["attempts"], two["success_rate"])
+    # an interrupted run: the last shard's mark is gone; a rerun redoes that shard only
+    shards = tmp_path / "one" / "PushCube-v1" / "shards"
+    first = shards / "shard_0000.done.json"
+    stamp = first.stat().st_mtime_ns
+    (shards / f"shard_{one['shards'] - 1:04d}.done.json").unlink()
+    again = make_maniskill_demos_many(["PushCube-v1"], out_dir=tmp_path / "one", workers=1, **kw)["PushCube-v1"]
+    assert again["resumed_shards"] == one["shards"] - 1 and first.stat().st_mtime_ns == stamp
+    for a, b in zip(_trajectories(one["replayed"]), _trajectories(again["replayed"]), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_reset_takes_one_seed_per_sub_env(env) -> None:

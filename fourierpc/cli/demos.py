@@ -4,7 +4,7 @@ Each source is a sub-verb in [`DEMO_SOURCES`][fourierpc.cli.demos.DEMO_SOURCES] 
 ``"module:function"`` taking the remaining argv), so simulator adapters add theirs with one line.
 The built-in source is ``precision``::
 
-    fourierpc demos precision --num 150 [--out PATH] [--seed S] [--clearance C] [--noise X] [--force]
+    fourierpc demos precision --num 150 [--out PATH] [--seed S] [--clearance C] [--noise X] [--workers N] [--force]
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from fourierpc.cli.main import Command
-from fourierpc.integrations.maniskill.demos import make_maniskill_demos
+from fourierpc.integrations.maniskill.demos import SHARD_SIZE, make_maniskill_demos_many
 from fourierpc.integrations.maniskill.frames import PAPER_TASKS
 from fourierpc.integrations.robosuite.demos import record_robosuite_demos
 
@@ -80,8 +80,8 @@ def precision_demos(argv: list[str]) -> int:
 
     Args:
         argv: ``--num N``, ``--out PATH``, ``--seed S``, ``--clearance C`` (m), ``--num-slots K``,
-            ``--noise X``, ``--voxel-size V`` (m), ``--force`` (rebuild even if a matching cache exists),
-            ``--quiet``.
+            ``--noise X``, ``--voxel-size V`` (m), ``--workers N`` (expert processes; default one per core, the
+            episodes do not depend on it), ``--force`` (rebuild even if a matching cache exists), ``--quiet``.
 
     Returns:
         Exit code 0.
@@ -112,6 +112,12 @@ def precision_demos(argv: list[str]) -> int:
         default=0.005,
         help="voxel size in metres (default 0.005)",
     )
+    parser.add_argument(
+        "--workers",
+        type=_number(int, 1),
+        default=None,
+        help="expert processes (default: one per core, at most one per 8 demos); the episodes do not depend on it",
+    )
     parser.add_argument("--force", action="store_true", help="rebuild even if a matching cache exists")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -124,6 +130,7 @@ def precision_demos(argv: list[str]) -> int:
         voxel_size=args.voxel_size,
         cache_dir=args.out,
         progress=not args.quiet,
+        demo_workers=args.workers,
     )
     params = dm.cache_params()
     if args.force or not EpisodeCache.is_valid(dm.cache_dir, params):
@@ -166,8 +173,14 @@ def maniskill_demos_main(argv: list[str]) -> int:
     parser.add_argument("--num", type=int, default=100, help="successful demonstrations to make (per task)")
     parser.add_argument("--out", default="data/maniskill", help="output folder")
     parser.add_argument("--cache-dir", default=None, help="episode cache of one task (default <out>/<env>/cache)")
-    parser.add_argument("--num-procs", type=int, default=1, help="worker processes of ManiSkill's tools")
-    parser.add_argument("--seed", type=int, default=0, help="first seed of the scripted experts")
+    parser.add_argument("--workers", type=_number(int, 1), default=None, help="worker processes (default: every core)")
+    parser.add_argument(
+        "--shard-size",
+        type=_number(int, 1),
+        default=SHARD_SIZE,
+        help=f"consecutive seeds per unit of work and of resuming (default {SHARD_SIZE})",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="first episode seed")
     parser.add_argument("--no-cache", action="store_true", help="stop after the point-cloud replay")
     args = parser.parse_args(argv)
     envs = list(PAPER_TASKS) if args.env.strip() == "all" else [e.strip() for e in args.env.split(",") if e.strip()]
@@ -177,13 +190,19 @@ def maniskill_demos_main(argv: list[str]) -> int:
         parser.error(f"--num must be >= 1, got {args.num}")
     if args.cache_dir is not None and len(envs) > 1:
         parser.error("--cache-dir names one task's cache; leave it out with several tasks (<out>/<env>/cache each)")
+    made = make_maniskill_demos_many(
+        envs, args.num, args.out, workers=args.workers, seed=args.seed, shard_size=args.shard_size
+    )
     for env_id in envs:
-        info = make_maniskill_demos(env_id, args.num, args.out, num_procs=args.num_procs, seed=args.seed)
+        info = made[env_id]
+        resumed = f", {info['resumed_shards']} shards resumed" if info["resumed_shards"] else ""
         print(
             f"{env_id}: {args.num} demos ({info['attempts']} attempts, expert success rate "
-            f"{info['success_rate']:.2f}); point clouds in {info['replayed']}"
+            f"{info['success_rate']:.2f}{resumed}); point clouds in {info['replayed']}"
         )
+    for env_id in envs:
         if not args.no_cache:
+            info = made[env_id]
             from fourierpc.integrations.maniskill import ManiSkillDataModule
 
             cache_dir = args.cache_dir or str(Path(args.out) / env_id / "cache")

@@ -12,14 +12,19 @@ ManiSkill itself is imported only when an env is built or demonstrations are mad
 """
 
 from fourierpc.integrations.maniskill.datamodule import ManiSkillDataModule, frame_cloud, read_trajectory_index
-from fourierpc.integrations.maniskill.demos import demo_path, make_maniskill_demos
+from fourierpc.integrations.maniskill.demos import (
+    SHARD_SIZE,
+    demo_path,
+    make_maniskill_demos,
+    make_maniskill_demos_many,
+    record_seeds,
+)
 from fourierpc.integrations.maniskill.env import ManiSkillEnv
 from fourierpc.integrations.maniskill.experts import (
     SCRIPTED_MANISKILL,
     ManiSkillExpert,
     PokeCubeExpert,
     RollBallExpert,
-    record_scripted_demos,
 )
 from fourierpc.integrations.maniskill.frames import (
     EE_POSE_KEY,
@@ -38,6 +43,7 @@ from fourierpc.integrations.maniskill.frames import (
 )
 
 __all__ = [
+    "SHARD_SIZE",
     "EE_POSE_KEY",
     "MANISKILL_GOALS",
     "MOTION_PLANNING_TASKS",
@@ -56,10 +62,11 @@ __all__ = [
     "frame_cloud",
     "goal_text",
     "make_maniskill_demos",
+    "make_maniskill_demos_many",
     "maniskill_preprocessor",
     "pointcloud_frame",
     "proprio_from_obs",
     "read_trajectory_index",
-    "record_scripted_demos",
+    "record_seeds",
     "resolve_target_actor",
 ]

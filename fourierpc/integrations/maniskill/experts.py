@@ -13,15 +13,13 @@ poses from the simulator (never from observations the policy sees).
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fourierpc.geometry import quat_to_matrix
 
-__all__ = ["ManiSkillExpert", "PokeCubeExpert", "RollBallExpert", "SCRIPTED_MANISKILL", "record_scripted_demos"]
+__all__ = ["ManiSkillExpert", "PokeCubeExpert", "RollBallExpert", "SCRIPTED_MANISKILL"]
 
 
 def _np(x: Any) -> np.ndarray:
@@ -307,83 +305,3 @@ SCRIPTED_MANISKILL: dict[str, type[ManiSkillExpert]] = {
 
 
 """Scripted ManiSkill3 experts by env id."""
-
-
-def record_scripted_demos(
-    env_id: str,
-    num: int,
-    path: str | os.PathLike[str],
-    seed: int = 0,
-    max_episode_steps: int = 100,
-    max_attempts: int | None = None,
-) -> dict[str, Any]:
-    """Record ``num`` successful scripted demos of a ManiSkill3 task with ManiSkill's ``RecordEpisode``.
-
-    The file is ManiSkill's own trajectory format (``.h5`` + ``.json``), recorded in ``pd_ee_delta_pos``
-    without observations; replay it with ``mani_skill.trajectory.replay_trajectory`` for point clouds.
-
-    Args:
-        env_id: A task in [`SCRIPTED_MANISKILL`][fourierpc.integrations.maniskill.experts.SCRIPTED_MANISKILL].
-        num: Successful demos wanted.
-        path: Output ``.h5`` path.
-        seed: First episode seed (seeds increase by one per attempt).
-        max_episode_steps: Steps per attempt.
-        max_attempts: Give up after this many attempts (default ``10 * num``).
-
-    Returns:
-        ``{"successes": int, "attempts": int, "success_rate": float, "path": str}``.
-
-    Raises:
-        KeyError: If the task has no scripted expert.
-        RuntimeError: If fewer than ``num`` demos succeed within ``max_attempts``.
-    """
-    if env_id not in SCRIPTED_MANISKILL:
-        raise KeyError(f"no scripted expert for {env_id!r} (have: {sorted(SCRIPTED_MANISKILL)})")
-    import gymnasium as gym
-    import mani_skill.envs  # noqa: F401
-    from mani_skill.utils.wrappers.record import RecordEpisode
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    env = gym.make(
-        env_id,
-        obs_mode="none",
-        control_mode="pd_ee_delta_pos",
-        sim_backend="physx_cpu",
-        render_backend="cpu",
-        max_episode_steps=max_episode_steps,
-    )
-    env = RecordEpisode(
-        env,
-        output_dir=str(path.parent),
-        trajectory_name=path.stem,
-        save_video=False,
-        source_type="scripted",
-        source_desc="fourierpc scripted expert from privileged state",
-        record_reward=False,
-        save_on_reset=False,
-    )
-    expert = SCRIPTED_MANISKILL[env_id]()
-    max_attempts = max_attempts if max_attempts is not None else 10 * num
-    successes = attempts = 0
-    try:
-        while successes < num and attempts < max_attempts:
-            env.reset(seed=seed + attempts)
-            expert.reset(env)
-            attempts += 1
-            ok = False
-            for _ in range(max_episode_steps):
-                _, _, terminated, truncated, info = env.step(expert.act(env))
-                ok = bool(_np(info["success"])[0])
-                if bool(_np(terminated)[0]) or bool(_np(truncated)[0]):
-                    break
-            if ok:
-                env.flush_trajectory()
-                successes += 1
-            else:
-                env.flush_trajectory(save=False)
-    finally:
-        env.close()
-    if successes < num:
-        raise RuntimeError(f"{env_id}: only {successes}/{attempts} scripted attempts succeeded (wanted {num})")
-    return {"successes": successes, "attempts": attempts, "success_rate": successes / attempts, "path": str(path)}
