@@ -1,7 +1,9 @@
 # Built-in precision task at the paper's model size (PointPatch 64x32, 4-block 256-wide encoder and denoiser); for a GPU.
 # extends: precision.yaml
 trainer:
+  default_root_dir: runs/precision_paper
   max_epochs: 150
+  max_steps: -1          # precision.yaml's 2,000-step budget would end the run long before 150 epochs
 model:
   init_args:
     encoder:
