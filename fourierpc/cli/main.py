@@ -37,6 +37,7 @@ __all__ = [
     "list_configs",
     "main",
     "resolve_config",
+    "resolve_fragment",
 ]
 
 LIGHTNING_VERBS = ("fit", "validate", "test", "predict")
@@ -164,6 +165,40 @@ def config_chain(name: str) -> list[str]:
     return chain[::-1]
 
 
+def resolve_fragment(value: str) -> str:
+    """Resolve an encoder value (``--model.init_args.encoder encoders/point_patch.yaml``) like ``--config``.
+
+    An existing path, inline YAML/JSON or a class name is returned unchanged; otherwise a shipped config
+    fragment of that name (``encoders/point_patch.yaml``, also ``point_patch.yaml`` or ``point_patch``, found
+    in ``fourierpc/configs/encoders/``) gives its path.
+
+    Args:
+        value: The value given on the command line.
+
+    Returns:
+        The path of the shipped fragment, or ``value`` unchanged.
+
+    Example:
+        >>> resolve_fragment("encoders/point_patch.yaml").endswith("configs/encoders/point_patch.yaml")
+        True
+        >>> resolve_fragment("PointPatch")
+        'PointPatch'
+    """
+    if os.path.exists(value) or value.startswith(("{", "[")) or "\n" in value:
+        return value
+    for folder in (config_dir(), config_dir() / "encoders"):
+        for candidate in (value, value + ".yaml"):
+            path = folder / candidate
+            if path.is_file() and path.suffix == ".yaml":
+                return str(path)
+    return value
+
+
+def _is_encoder_key(key: str) -> bool:
+    """``--model.init_args.encoder``, ``--model.encoder``, ``--model.init_args.goal_encoder`` ..."""
+    return key.startswith("--model.") and key.rsplit(".", 1)[-1].endswith("encoder")
+
+
 def _rewrite_lightning_argv(argv: list[str], add_default: bool = True) -> list[str]:
     """Resolve ``--config`` values (with their ``extends`` chains) and add the default config to a bare ``fit``."""
     out: list[str] = []
@@ -179,7 +214,14 @@ def _rewrite_lightning_argv(argv: list[str], add_default: bool = True) -> list[s
             value = arg.split("=", 1)[1]
             i += 1
         else:
-            out.append(arg)
+            key, eq, given = arg.partition("=")
+            if _is_encoder_key(key) and eq:
+                out.append(f"{key}={resolve_fragment(given)}")
+            elif _is_encoder_key(key) and i + 1 < len(argv):
+                out += [arg, resolve_fragment(argv[i + 1])]
+                i += 1
+            else:
+                out.append(arg)
             i += 1
             continue
         has_config = True
@@ -263,6 +305,43 @@ def _cli_class() -> type:
             for key in ("action_dim", "proprio_dim", "target_dim"):
                 parser.link_arguments(f"data.{key}", f"model.init_args.{key}", apply_on="instantiate")
 
+        def _data_config(self) -> object:
+            data = self._get(self.config, "data")
+            return data.as_dict() if hasattr(data, "as_dict") else data
+
+        def instantiate_trainer(self, **kwargs: object) -> object:
+            """The trainer, writing checkpoints atomically and recording the datamodule's config in them."""
+            from fourierpc.cli.resume import install
+
+            trainer = super().instantiate_trainer(**kwargs)
+            self._run_record = install(trainer, self._data_config())
+            return trainer
+
+        def _parse_ckpt_path(self) -> None:
+            """Check a ``--ckpt_path`` file first; ``fit`` compares its settings instead of adopting them.
+
+            Lightning's own step loads the file unchecked (a raw traceback for a text, torn or pickled file)
+            and, for every verb, makes the checkpoint's model the config's; a fit would then silently train
+            another model than the one its config names ([`prepare_fit`][fourierpc.cli.resume.prepare_fit]
+            refuses that, naming the differing settings).
+            """
+            from fourierpc.cli.resume import check_ckpt_path
+
+            subcommand = self.config.get("subcommand")
+            if subcommand:
+                check_ckpt_path(self.config[subcommand].get("ckpt_path"))
+            if subcommand != "fit":
+                super()._parse_ckpt_path()
+
+        def before_fit(self) -> None:
+            """Choose the checkpoint to resume from, or refuse a fit that would change or lose a run."""
+            from fourierpc.cli.resume import prepare_fit
+
+            config = self.config_init["fit"]
+            config["ckpt_path"] = prepare_fit(
+                self.trainer, self.model, self._data_config(), config.get("ckpt_path"), self._run_record
+            )
+
     return _FourierCLI
 
 
@@ -315,6 +394,8 @@ def FourierCLI(args: Sequence[str] | None = None, run: bool = True, **kwargs: ob
     # first run.
     warnings.filterwarnings("ignore", message=r"`\.fit\(ckpt_path=None\)` was called without a model")
     warnings.filterwarnings("ignore", message=r'\.fit\(ckpt_path="last"\) is set, but there is no last checkpoint')
+    # A fit into a folder that holds checkpoints is a resume of that run (fourierpc.cli.resume refuses any other).
+    warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
     return cls(**options)
 
 
@@ -368,7 +449,32 @@ def _data_errors() -> tuple[type[BaseException], ...]:
     return (CorruptCacheError, EmptyCloudError, ValueError, KeyError)
 
 
+_WRAPPERS = ("Does not validate against any of the Union subtypes", "Problem with given class_path")
+
+
+def _cause(err: BaseException) -> BaseException | str:
+    """The innermost reason of a jsonargparse validation error (``batch_size must be >= 1, got -4``)."""
+    seen = set()
+    while str(err).strip().startswith(_WRAPPERS) and id(err) not in seen:
+        seen.add(id(err))
+        inner = err.__cause__ or err.__context__
+        if inner is None:
+            break
+        err = inner
+    text = str(err).strip()
+    if text.startswith(_WRAPPERS):
+        reasons = [line.strip()[2:] for line in text.splitlines() if line.strip().startswith("- ")]
+        reasons = [r for r in reasons if not r.startswith("Expected a <class 'NoneType'>")]
+        if reasons:
+            return reasons[0]
+    return err
+
+
 def _one_line(err: BaseException) -> str:
+    cause = _cause(err)
+    if isinstance(cause, str):
+        return cause
+    err = cause
     text = str(err).strip()
     if isinstance(err, KeyError):
         text = text.strip("'\"")
@@ -416,9 +522,11 @@ def main(argv: Sequence[str] | None = None) -> int | None:
     if verb in LIGHTNING_VERBS:
         from lightning.fabric.utilities.exceptions import MisconfigurationException
 
+        from fourierpc.cli.resume import RunFolderError
+
         try:
             FourierCLI(args)
-        except (FileNotFoundError, ConfigError, MisconfigurationException) as err:
+        except (FileNotFoundError, ConfigError, MisconfigurationException, RunFolderError) as err:
             print(f"fourierpc {verb}: error: {_one_line(err)}", file=sys.stderr)
             if argv is None:
                 sys.exit(2)
@@ -426,10 +534,11 @@ def main(argv: Sequence[str] | None = None) -> int | None:
         except _data_errors() as err:
             if debug:
                 raise
+            code = 2 if str(err).strip().startswith(_WRAPPERS) else 1  # a value the command line gave
             print(f"fourierpc {verb}: error: {_one_line(err)}", file=sys.stderr)
             if argv is None:
-                sys.exit(1)
-            return 1
+                sys.exit(code)
+            return code
         return None
     known = ", ".join([*LIGHTNING_VERBS, *COMMANDS])
     print(f"fourierpc: unknown command {verb!r} (known: {known}); see fourierpc --help", file=sys.stderr)

@@ -1,5 +1,7 @@
 # Built-in precision task with the DP3 encoder + Fourier features (per-point MLP, max-pool, 1 token).
 # extends: precision.yaml
+trainer:
+  default_root_dir: runs/precision_dp3
 model:
   init_args:
     encoder:

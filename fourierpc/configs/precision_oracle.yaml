@@ -15,4 +15,5 @@ data:
     batch_size: 32           # as measured (run AF in learning.md: 50/50 from 1,000 steps)
     env_overrides: null      # the oracle reads no cloud: no camera dithering
 trainer:
+  default_root_dir: runs/precision_oracle
   max_steps: 5000

@@ -1,5 +1,7 @@
 # Built-in precision task with the PCM encoder + Fourier features (Point Cloud Matters' PointNet, 1 token).
 # extends: precision.yaml
+trainer:
+  default_root_dir: runs/precision_pcm
 model:
   init_args:
     encoder:

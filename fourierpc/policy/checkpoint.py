@@ -15,9 +15,69 @@ from fourierpc._names import COMPONENT_MODULES, find_short_name
 from fourierpc.policy.core import Policy, policy_arguments
 from fourierpc.policy.parts import default_goal_encoder
 
-__all__ = ["instantiate", "load", "upgrade_hyperparameters"]
+__all__ = ["PickledCheckpointError", "instantiate", "load", "read_checkpoint", "upgrade_hyperparameters"]
 
 _EDM_KEYS = ("sigma_data", "sigma_min", "sigma_max", "noise_distribution", "p_mean", "p_std")
+
+
+class PickledCheckpointError(ValueError):
+    """A checkpoint holding pickled Python objects, which ``torch.load(..., weights_only=True)`` refuses (and never runs)."""
+
+
+def read_checkpoint(
+    path: str | os.PathLike[str],
+    map_location: str | torch.device = "cpu",
+    weights_only: bool = True,
+    mmap: bool = False,
+) -> dict[str, Any]:
+    """Load a Lightning checkpoint file, turning every way it can be unusable into one ``ValueError``.
+
+    Used by [`load`][fourierpc.policy.load] (``fourierpc rollout``, ``fourierpc spectrum``) and by ``fourierpc
+    fit`` before it resumes (``--ckpt_path`` or a checkpoint found in the run folder).
+
+    Args:
+        path: Checkpoint path.
+        map_location: Device to load onto.
+        weights_only: Passed to ``torch.load`` (``True`` runs no code from the file).
+        mmap: Map the file instead of reading it (cheap when only the metadata is needed).
+
+    Returns:
+        The checkpoint dict (it has ``hyper_parameters`` and ``state_dict``).
+
+    Raises:
+        FileNotFoundError: If the file does not exist.
+        PickledCheckpointError: If the file holds pickled objects that ``weights_only=True`` refuses.
+        ValueError: If the file is not a checkpoint (text, truncated, torn) or not a Lightning one.
+    """
+    where = os.fspath(path)
+    if not os.path.isfile(where):
+        raise FileNotFoundError(f"no checkpoint file at {where!r}")
+    try:
+        try:
+            ckpt = torch.load(where, map_location=map_location, weights_only=weights_only, mmap=mmap)
+        except RuntimeError as err:
+            if not (mmap and "mmap" in str(err)):
+                raise
+            # A file in torch's legacy (non-zip) format cannot be mapped; read it whole.
+            ckpt = torch.load(where, map_location=map_location, weights_only=weights_only)
+    except pickle.UnpicklingError as err:
+        first = (str(err).splitlines() or [""])[0]
+        if weights_only and "weights_only" in str(err):
+            raise PickledCheckpointError(
+                f"{where!r} holds pickled Python objects that weights_only=True refuses ({first})"
+            ) from err
+        raise ValueError(f"{where!r} is not a checkpoint file ({first})") from err
+    except (RuntimeError, EOFError, KeyError, OSError, ValueError, AttributeError, TypeError) as err:
+        first = (str(err).splitlines() or [type(err).__name__])[0]
+        raise ValueError(
+            f"{where!r} is not a checkpoint file (torch.load failed: {type(err).__name__}: {first})"
+        ) from err
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"{where!r} is not a Lightning checkpoint (holds {type(ckpt).__name__})")
+    for key in ("hyper_parameters", "state_dict"):
+        if key not in ckpt:
+            raise ValueError(f"{where!r} is not a Lightning checkpoint (no {key!r} key)")
+    return ckpt
 
 
 def upgrade_hyperparameters(hp: dict[str, Any]) -> dict[str, Any]:
@@ -126,32 +186,22 @@ def load(
     where = "<dict>"
     if isinstance(checkpoint, dict):
         ckpt = checkpoint
+        for key in ("hyper_parameters", "state_dict"):
+            if key not in ckpt:
+                raise ValueError(f"fourierpc.policy.load: {where} is not a Lightning checkpoint (no {key!r} key)")
     else:
         where = os.fspath(checkpoint)
         if not os.path.isfile(where):
             raise FileNotFoundError(f"fourierpc.policy.load: no checkpoint file at {where!r}")
         try:
-            ckpt = torch.load(where, map_location=map_location, weights_only=weights_only)
-        except pickle.UnpicklingError as err:
-            first = (str(err).splitlines() or [""])[0]
-            if weights_only and "weights_only" in str(err):
-                raise ValueError(
-                    f"fourierpc.policy.load: {where!r} holds pickled Python objects that weights_only=True refuses "
-                    f"({first}). This happens when DiffusionPolicy was built in Python from module "
-                    "objects instead of class_path config; if you trust the file, pass weights_only=False."
-                ) from err
-            raise ValueError(f"fourierpc.policy.load: {where!r} is not a checkpoint file ({first})") from err
-        except (RuntimeError, EOFError, KeyError, OSError, ValueError, AttributeError, TypeError) as err:
-            first = (str(err).splitlines() or [type(err).__name__])[0]
+            ckpt = read_checkpoint(where, map_location=map_location, weights_only=weights_only)
+        except PickledCheckpointError as err:
             raise ValueError(
-                f"fourierpc.policy.load: {where!r} is not a checkpoint file (torch.load failed: "
-                f"{type(err).__name__}: {first})"
+                f"fourierpc.policy.load: {err}. This happens when DiffusionPolicy was built in Python from module "
+                "objects instead of class_path config; if you trust the file, pass weights_only=False."
             ) from err
-    if not isinstance(ckpt, dict):
-        raise ValueError(f"fourierpc.policy.load: {where} is not a Lightning checkpoint (holds {type(ckpt).__name__})")
-    for key in ("hyper_parameters", "state_dict"):
-        if key not in ckpt:
-            raise ValueError(f"fourierpc.policy.load: {where} is not a Lightning checkpoint (no {key!r} key)")
+        except ValueError as err:
+            raise ValueError(f"fourierpc.policy.load: {err}") from err
     hp = upgrade_hyperparameters(ckpt["hyper_parameters"])
     if "encoder" not in hp:
         raise ValueError(f"fourierpc.policy.load: {where} hyper_parameters lack 'encoder' (not a DiffusionPolicy)")
