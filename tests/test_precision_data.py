@@ -130,3 +130,46 @@ def test_datamodule_defaults_match_the_env_defaults() -> None:
     dm = PrecisionDataModule(cache_dir="unused")
     assert dm.env_config == PrecisionConfig()
     assert PrecisionEnv(**dm.eval_env_kwargs()).config == PrecisionConfig()
+
+
+def _cache_arrays(path: str) -> dict[str, np.ndarray]:
+    import h5py
+
+    out: dict[str, np.ndarray] = {}
+    with h5py.File(os.path.join(path, "episodes.h5"), "r") as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+    return out
+
+
+def test_demo_workers_give_the_same_cache(tmp_path) -> None:
+    # A short step limit makes the expert fail about a third of the time, so replacement seeds are exercised.
+    kwargs = dict(num_demos=6, max_episode_steps=40, miss_prob=0.5, progress=False)
+    caches = {}
+    for workers in (1, 2):
+        dm = PrecisionDataModule(cache_dir=str(tmp_path / f"w{workers}"), demo_workers=workers, **kwargs)
+        dm.prepare_data()
+        caches[workers] = EpisodeCache(dm.cache_dir)
+    one, two = caches[1], caches[2]
+    assert one.num_episodes == two.num_episodes == 6
+    assert [one.episode(i) for i in range(6)] == [two.episode(i) for i in range(6)]
+    seeds = [one.episode(i)["meta"]["seed"] for i in range(6)]
+    assert max(seeds) > demo_seeds(6, 0)[-1], "no expert failure was replaced: the test lost its point"
+    assert [one.episode(i)["meta"]["goal_index"] for i in range(6)] == [0, 1, 2, 0, 1, 2]
+    a, b = _cache_arrays(one.path), _cache_arrays(two.path)
+    assert sorted(a) == sorted(b) and a
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_demo_workers_default_and_validation(monkeypatch, tmp_path, capsys) -> None:
+    from fourierpc.integrations.precision import datamodule
+
+    monkeypatch.setattr(datamodule.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    assert datamodule.default_demo_workers(500) == 4
+    assert datamodule.default_demo_workers(17) == 2
+    assert datamodule.default_demo_workers(3) == 1
+    with pytest.raises(ValueError, match="demo_workers"):
+        PrecisionDataModule(num_demos=2, cache_dir="unused", demo_workers=0)
+    out = tmp_path / "cli"
+    assert main(["demos", "precision", "--num", "2", "--workers", "2", "--out", str(out), "--quiet"]) == 0
+    assert "wrote 2 precision demos" in capsys.readouterr().out

@@ -1,9 +1,10 @@
 """`PrecisionDataModule`: demonstrations of the built-in precision task, generated on first use.
 
 The first ``prepare_data()`` runs the scripted expert in [`PrecisionEnv`][fourierpc.integrations.precision.PrecisionEnv]
-(with a progress bar) and writes the episodes into an episode cache stamped with the task configuration,
-the preprocessing parameters, the number of demonstrations, the seed and the expert's noise; later runs
-reuse the cache, and any change of those parameters builds a new one.
+(in worker processes, one per core by default, with one progress bar) and writes the episodes into an episode cache
+stamped with the task configuration, the preprocessing parameters, the number of demonstrations, the seed and the
+expert's noise; later runs reuse the cache, and any change of those parameters builds a new one. The episodes and
+their order do not depend on the number of workers.
 
 The default cache folder is ``$FOURIERPC_CACHE_DIR/precision-<hash>`` where ``FOURIERPC_CACHE_DIR``
 defaults to ``$XDG_CACHE_HOME/fourierpc`` (``~/.cache/fourierpc``) and ``<hash>`` is a digest of the
@@ -14,7 +15,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
+import sys
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -27,7 +31,7 @@ from fourierpc.integrations.precision.env import PrecisionEnv, make_preprocessor
 from fourierpc.integrations.precision.expert import PrecisionExpert, run_expert
 from fourierpc.integrations.precision.scene import PrecisionConfig, goal_texts
 
-__all__ = ["PrecisionDataModule", "default_cache_root", "demo_seeds"]
+__all__ = ["PrecisionDataModule", "default_cache_root", "default_demo_workers", "demo_seeds", "expert_demo"]
 
 CACHE_VERSION = 3
 """Bumped when the way demonstrations are generated changes (invalidates old caches).
@@ -37,6 +41,9 @@ peg tip's pose as ``ee_pose`` (placing the policy's [`EndEffectorFrame`][fourier
 
 EVAL_SEED_LIMIT = 100_000
 """Demonstration seeds start at this value, so evaluation seeds below it never replay a demonstration."""
+
+DEMOS_PER_WORKER = 8
+"""The default number of workers starts one per this many demonstrations at most (a worker costs a process)."""
 
 
 def default_cache_root() -> Path:
@@ -51,6 +58,88 @@ def default_cache_root() -> Path:
     xdg = os.environ.get("XDG_CACHE_HOME")
     base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
     return base / "fourierpc"
+
+
+def default_demo_workers(num_demos: int) -> int:
+    """Worker processes that generate ``num_demos`` demonstrations when ``demo_workers`` is not given.
+
+    Args:
+        num_demos: Number of demonstrations.
+
+    Returns:
+        The cores this process may use (``os.sched_getaffinity`` where it exists, else ``os.cpu_count()``),
+        at most one per ``DEMOS_PER_WORKER`` (8) demonstrations, at least 1.
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(cores, num_demos // DEMOS_PER_WORKER))
+
+
+def expert_demo(env: PrecisionEnv, expert: PrecisionExpert, episode_seed: int, goal_index: int) -> Episode | None:
+    """One demonstration of the cache: the expert's episode of ``episode_seed`` aimed at slot ``goal_index``.
+
+    A pure function of its arguments (the env's layout and the expert's noise derive from the seed), so any
+    process computes the same episode.
+
+    Args:
+        env: A [`PrecisionEnv`][fourierpc.integrations.precision.PrecisionEnv] of the cache's configuration.
+        expert: The expert.
+        episode_seed: Episode seed.
+        goal_index: Goal slot.
+
+    Returns:
+        The episode as it is written into the cache, or ``None`` if the expert failed.
+    """
+    ep = run_expert(env, episode_seed, expert, goal_index=goal_index)
+    if not ep.success:
+        return None
+    assert env.scene is not None
+    target = np.repeat(env.scene.goal_target()[None], len(ep.actions), axis=0)
+    return Episode(
+        points=ep.points,
+        actions=ep.actions,
+        proprio=ep.proprio,
+        ee_pose=ep.ee_pose,
+        target=target,
+        goal=ep.goal,
+        task=PrecisionEnv.task,
+        meta={**ep.meta, "goal_index": goal_index},
+    )
+
+
+_worker_state: dict[str, Any] = {}
+"""The env and expert of a demonstration worker process (set by ``_init_demo_worker``)."""
+
+
+def _init_demo_worker(config: PrecisionConfig, expert: PrecisionExpert) -> None:
+    """Initializer of a demonstration worker: one thread, its own env, gone when its parent is."""
+    import threading
+    import time
+
+    import torch
+
+    parent = os.getppid()
+
+    def exit_with_parent() -> None:  # a parent killed by a signal never shuts the pool down
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=exit_with_parent, name="exit-with-parent", daemon=True).start()
+    torch.set_num_threads(1)
+    _worker_state["env"] = PrecisionEnv(config)
+    _worker_state["expert"] = expert
+
+
+def _demo_in_worker(episode_seed: int, goal_index: int) -> Episode | None:
+    """``expert_demo`` in a worker process."""
+    return expert_demo(_worker_state["env"], _worker_state["expert"], episode_seed, goal_index)
+
+
+def _worker_context() -> Any:
+    """``fork`` on Linux (the parent's imports are reused, as by DataLoader workers), the default elsewhere."""
+    if sys.platform.startswith("linux"):
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context()
 
 
 def demo_seeds(num_demos: int, seed: int) -> list[int]:
@@ -94,6 +183,9 @@ class PrecisionDataModule(BaseDataModule):
         cache_dir: Cache folder; ``None`` picks ``<cache root>/precision-<hash of the stamp>`` (see
             ``default_cache_root``).
         progress: Show a progress bar while generating demonstrations.
+        demo_workers: Worker processes that run the expert (each its own env, one thread); ``None``: one per
+            core, at most one per eight demonstrations (see ``default_demo_workers``); 1 runs in this process.
+            The cache's content does not depend on it (it is not part of the stamp).
         **kwargs: The other [`BaseDataModule`][fourierpc.data.base.BaseDataModule] arguments (``horizon``,
             ``history``, ``batch_size``, ``num_workers``, ``val_fraction``, ``split_seed``, ``train_transform``,
             ``max_points``, ``pin_memory``, ``persistent_workers``).
@@ -123,8 +215,11 @@ class PrecisionDataModule(BaseDataModule):
         observe_target: bool = False,
         cache_dir: str | None = None,
         progress: bool = True,
+        demo_workers: int | None = None,
         **kwargs: Any,
     ) -> None:
+        if demo_workers is not None and int(demo_workers) < 1:
+            raise ValueError(f"PrecisionDataModule: demo_workers must be >= 1 or None, got {demo_workers}")
         overrides = dict(env_overrides or {})
         unknown = sorted(set(overrides) - set(PrecisionConfig.__dataclass_fields__))
         if unknown:
@@ -147,6 +242,7 @@ class PrecisionDataModule(BaseDataModule):
         self.num_demos = int(num_demos)
         self.seed = int(seed)
         self.progress = progress
+        self.demo_workers = None if demo_workers is None else int(demo_workers)
         demo_seeds(self.num_demos, self.seed)  # validates num_demos and seed
         self._explicit_cache_dir = cache_dir is not None
         if cache_dir is None:
@@ -185,7 +281,11 @@ class PrecisionDataModule(BaseDataModule):
     def build_cache(self, writer: EpisodeWriter) -> None:
         """Run the expert for ``num_demos`` successful episodes and write them (with a progress bar).
 
-        Failed expert episodes (rare) are skipped and replaced by the next seed.
+        Demonstration ``i`` is the expert's episode of the ``i``-th seed of ``demo_seeds`` aimed at slot
+        ``i % num_slots``. A failed expert episode (rare) is replaced by the next unused seed after the last
+        demonstration seed, replacements taken in the order of the demonstrations, so the cache holds the same
+        episodes in the same order whatever the number of workers (and the same as one process would write).
+        Workers compute episodes ahead; this process writes them in order.
 
         Args:
             writer: The open cache writer.
@@ -193,20 +293,45 @@ class PrecisionDataModule(BaseDataModule):
         Raises:
             RuntimeError: If the expert fails far more often than expected (a broken configuration).
         """
-        from tqdm.auto import tqdm
+        from fourierpc._bars import progress_bar
 
-        env = PrecisionEnv(self.env_config)
         seeds = demo_seeds(self.num_demos, self.seed)
+        goals = [i % self.env_config.num_slots for i in range(self.num_demos)]
         extra = iter(range(seeds[-1] + 1, seeds[-1] + 1 + 10 * self.num_demos + 100))
+        workers = self.demo_workers if self.demo_workers is not None else default_demo_workers(self.num_demos)
+        workers = max(1, min(workers, self.num_demos))
         failures = 0
-        bar = tqdm(total=self.num_demos, desc="precision demos", unit="demo", disable=not self.progress)
+        bar = progress_bar(total=self.num_demos, desc="precision demos", unit="demo", disable=not self.progress)
+        pool: ProcessPoolExecutor | None = None
+        env: PrecisionEnv | None = None
+        pending: dict[int, Future[Episode | None]] = {}
         try:
-            for i, episode_seed in enumerate(seeds):
-                goal_index = i % self.env_config.num_slots
-                while True:
-                    ep = run_expert(env, episode_seed, self.expert, goal_index=goal_index)
-                    if ep.success:
-                        break
+            if workers > 1:
+                pool = ProcessPoolExecutor(
+                    workers,
+                    mp_context=_worker_context(),
+                    initializer=_init_demo_worker,
+                    initargs=(self.env_config, self.expert),
+                )
+            else:
+                env = PrecisionEnv(self.env_config)
+
+            def submit(episode_seed: int, goal_index: int) -> Future[Episode | None]:
+                if pool is not None:
+                    return pool.submit(_demo_in_worker, episode_seed, goal_index)
+                assert env is not None
+                job: Future[Episode | None] = Future()
+                job.set_result(expert_demo(env, self.expert, episode_seed, goal_index))
+                return job
+
+            window = 2 * workers if pool is not None else 1  # demonstrations computed ahead of the writer
+            ahead = 0
+            for i in range(self.num_demos):
+                while ahead < min(self.num_demos, i + window):
+                    pending[ahead] = submit(seeds[ahead], goals[ahead])
+                    ahead += 1
+                ep = pending.pop(i).result()
+                while ep is None:
                     failures += 1
                     episode_seed = next(extra, None)
                     if episode_seed is None or failures > self.num_demos + 50:
@@ -214,25 +339,18 @@ class PrecisionDataModule(BaseDataModule):
                             f"PrecisionDataModule: the expert failed {failures} times for {i + 1} demos "
                             f"(clearance={self.env_config.clearance}); check the configuration"
                         )
-                assert env.scene is not None
-                target = np.repeat(env.scene.goal_target()[None], len(ep.actions), axis=0)
-                writer.add(
-                    Episode(
-                        points=ep.points,
-                        actions=ep.actions,
-                        proprio=ep.proprio,
-                        ee_pose=ep.ee_pose,
-                        target=target,
-                        goal=ep.goal,
-                        task=PrecisionEnv.task,
-                        meta={**ep.meta, "goal_index": goal_index},
-                    )
-                )
+                    ep = submit(episode_seed, goals[i]).result()
+                writer.add(ep)
+                bar.set_postfix(failed=failures, refresh=False)
                 bar.update(1)
-                bar.set_postfix(failed=failures)
         finally:
             bar.close()
-            env.close()
+            if pool is not None:
+                for job in pending.values():
+                    job.cancel()
+                pool.shutdown(wait=True, cancel_futures=True)
+            if env is not None:
+                env.close()
 
     def state_dict(self) -> dict[str, Any]:
         """Training progress (see ``BaseDataModule``) plus ``eval_env``: the env spec that matches the data.
