@@ -197,6 +197,36 @@ class StallAtStep(pl.Callback):
             time.sleep(0.02)
 
 
+class WaitForFile(pl.Callback):
+    """Once ``global_step`` passes ``step``, block until ``path`` exists (the test writes it), then go on.
+
+    A test that writes ``path`` only after reading something from the run's output thereby proves the output
+    arrived while the run was still training. Past ``max_seconds`` the run fails.
+
+    Args:
+        step: Optimiser step after which to wait.
+        path: File to wait for.
+        max_seconds: Give up (raise) after this long.
+    """
+
+    def __init__(self, step: int, path: str, max_seconds: float = 120.0) -> None:
+        self.step = step
+        self.path = path
+        self.max_seconds = max_seconds
+        self._done = False
+
+    def on_train_batch_end(self, trainer: pl.Trainer, *args: Any, **kwargs: Any) -> None:
+        """Wait once, after ``step``."""
+        if self._done or trainer.global_step <= self.step:
+            return
+        self._done = True
+        deadline = time.monotonic() + self.max_seconds
+        while not Path(self.path).exists():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"WaitForFile: {self.path} did not appear within {self.max_seconds} s")
+            time.sleep(0.02)
+
+
 def kill(proc: subprocess.Popen, sig: signal.Signals, timeout: float = 60.0) -> int:
     """Send ``sig`` to ``proc`` and wait for it to exit; returns its exit code."""
     proc.send_signal(sig)

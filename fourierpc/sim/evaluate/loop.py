@@ -115,7 +115,7 @@ def evaluate(
         max_steps: Step limit per episode; default the env's ``max_episode_steps``.
         episode_timeout: Limit on the seconds an episode's simulator spends in ``reset``/``step`` (``None``:
             none); an episode over it fails (a hung worker is killed and replaced).
-        progress: Show a tqdm progress bar.
+        progress: Show a tqdm progress bar (plain lines every 30 s when stderr is no terminal).
         episode_ids: Run exactly these episode indices (e.g. ``range(rank, n, world)`` under DDP).
         stop_on_success: End an episode at its first success.
         record_episode: Keep the point clouds of this episode index in ``result.frames`` (for visuals).
@@ -188,9 +188,9 @@ def evaluate(
         )
     if device is None:
         device = _policy_device(policy)
-    from tqdm.auto import tqdm
+    from fourierpc._bars import progress_bar
 
-    bar = tqdm(total=len(ids), desc=f"rollout {name or info['name']}", unit="ep", disable=not progress)
+    bar = progress_bar(total=len(ids), desc=f"rollout {name or info['name']}", unit="ep", disable=not progress)
     records: list[EpisodeRecord] = []
     frames: list[np.ndarray] = []
     wave_steps: list[int] = []

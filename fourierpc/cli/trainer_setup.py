@@ -1,0 +1,91 @@
+"""What the ``fourierpc`` CLI sets up around Lightning's trainer (not the library's business).
+
+* [`default_loggers`][fourierpc.cli.trainer_setup.default_loggers]: what ``logger: true`` (or no ``logger``)
+  gives, a CSV and a TensorBoard logger in one folder;
+* [`line_progress`][fourierpc.cli.trainer_setup.line_progress]: the plain-line progress bar when stdout is no
+  terminal ([`LineProgress`][fourierpc.callbacks.LineProgress]);
+* [`quiet_notices`][fourierpc.cli.trainer_setup.quiet_notices]: silences Lightning's and torch's notices that
+  say nothing to a user of the CLI.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import warnings
+
+__all__ = ["default_loggers", "line_progress", "quiet_notices"]
+
+
+def default_loggers(root: str | None) -> list:
+    """What ``logger: true`` gives: a ``CSVLogger`` and (when installed) a ``TensorBoardLogger``, one folder.
+
+    Both write ``<root>/lightning_logs/version_N/`` (``metrics.csv`` and the TensorBoard event file side by
+    side, so ``tensorboard --logdir runs`` shows every run); the CSV logger comes first so it creates the folder
+    (the TensorBoard logger's next free version is the one both use).
+
+    Args:
+        root: The trainer's ``default_root_dir`` (``None``: the working folder).
+
+    Returns:
+        ``[CSVLogger, TensorBoardLogger]``, or ``[CSVLogger]`` where neither tensorboard nor tensorboardX is
+        installed.
+    """
+    from lightning.fabric.loggers.tensorboard import _TENSORBOARD_AVAILABLE, _TENSORBOARDX_AVAILABLE
+    from lightning.fabric.plugins.environments import SLURMEnvironment
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+    save_dir = root if root is not None else os.getcwd()
+    if not (_TENSORBOARD_AVAILABLE or _TENSORBOARDX_AVAILABLE):
+        return [CSVLogger(save_dir=save_dir)]
+    tensorboard = TensorBoardLogger(save_dir=save_dir, version=SLURMEnvironment.job_id())
+    return [CSVLogger(save_dir=save_dir, name=tensorboard.name, version=tensorboard.version), tensorboard]
+
+
+def line_progress(config: dict, callbacks: list) -> list:
+    """The progress bar the CLI adds: plain lines when stdout is no terminal.
+
+    Args:
+        config: The trainer's keyword arguments (``enable_progress_bar``, ``callbacks``).
+        callbacks: The other callbacks the CLI passes to the trainer.
+
+    Returns:
+        ``[LineProgress()]`` when stdout is no terminal, the progress bar is enabled and no other progress bar
+        is configured; else ``[]`` (Lightning's own bar).
+    """
+    from lightning.pytorch.callbacks.progress import ProgressBar
+
+    from fourierpc.callbacks.progress import LineProgress
+
+    if config.get("enable_progress_bar") is False or sys.stdout.isatty():
+        return []
+    configured = config.get("callbacks") or []
+    configured = configured if isinstance(configured, list) else [configured]
+    if any(isinstance(cb, ProgressBar) for cb in [*configured, *callbacks]):
+        return []
+    return [LineProgress()]
+
+
+class _DropNotices(logging.Filter):
+    """Drops Lightning's log records that tell a user of ``fourierpc`` nothing (its tips for its cloud services)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        return "litlogger" not in message and "litmodels" not in message
+
+
+def quiet_notices() -> None:
+    """Silence the notices of Lightning and torch that say nothing to a user of the CLI (not the library's).
+
+    Lightning's "tensorboardX has been removed" notice and its litlogger and litmodels tips, torch's deprecation of
+    ``isinstance(treespec, LeafSpec)`` (Lightning's own call) and "The number of training batches ... is smaller
+    than the logging interval" (a short epoch logs at its end all the same). Called by ``FourierCLI``.
+    """
+    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
+        log = logging.getLogger(name)
+        if not any(isinstance(f, _DropNotices) for f in log.filters):
+            log.addFilter(_DropNotices())
+    warnings.filterwarnings("ignore", message=r".*`tensorboardX` has been removed as a dependency")
+    warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated")
+    warnings.filterwarnings("ignore", message=r"The number of training batches \(\d+\) is smaller than the logging")

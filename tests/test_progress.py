@@ -1,0 +1,95 @@
+"""A first run that speaks when piped: `LineProgress` lines during a fit, quiet notices, TensorBoard + CSV logs."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from fourierpc.callbacks.progress import LineProgress, format_duration
+from tests.reliability._helpers import fit_command, fit_config, subprocess_env, write_cache
+
+SILENCED = ("litlogger", "litmodels", "tensorboardX", "LeafSpec", "smaller than the logging interval")
+
+
+def test_format_duration() -> None:
+    assert [format_duration(s) for s in (0, 59.4, 61, 3599, 3600, 7500)] == [
+        "0s",
+        "59s",
+        "1m01s",
+        "59m59s",
+        "1h00m",
+        "2h05m",
+    ]
+    assert format_duration(float("inf")) == format_duration(-1) == "?"
+
+
+def test_line_progress_validates_arguments() -> None:
+    with pytest.raises(ValueError, match="every_n_steps"):
+        LineProgress(every_n_steps=0)
+    with pytest.raises(ValueError, match="every_s"):
+        LineProgress(every_s=0)
+    stream = io.StringIO()
+    bar = LineProgress(stream=stream)
+    bar.print("a")
+    bar.disable()
+    bar.print("b")
+    assert stream.getvalue() == "a\n"
+
+
+@pytest.mark.timeout(300)
+def test_piped_fit_prints_progress_lines_while_training_and_writes_tensorboard(tmp_path: Path) -> None:
+    write_cache(tmp_path / "cache")
+    marker = tmp_path / "seen-step-100"
+    wait = {
+        "class_path": "reliability._helpers.WaitForFile",
+        "init_args": {"step": 100, "path": str(marker), "max_seconds": 120.0},
+    }
+    config = fit_config(tmp_path, max_steps=150, every=1000, extra_callbacks=[wait])
+    argv = fit_command(config, "--trainer.enable_progress_bar=true", "--trainer.log_every_n_steps=50")
+    err_file = open(tmp_path / "stderr.txt", "w")  # noqa: SIM115 - a file, so a full stderr pipe cannot block the run
+    proc = subprocess.Popen(argv, env=subprocess_env(), stdout=subprocess.PIPE, stderr=err_file, text=True, bufsize=1)
+    lines: list[str] = []
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 240
+        for line in proc.stdout:  # the run blocks after step 100 until the marker exists
+            lines.append(line.rstrip("\n"))
+            if line.startswith("step 100/150"):
+                marker.write_text("seen")
+            assert time.monotonic() < deadline, "fit took too long"
+        code = proc.wait(60)
+        err = (tmp_path / "stderr.txt").read_text()
+        assert code == 0, "fit failed:\n" + "\n".join(lines[-20:]) + "\n" + err[-4000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        err_file.close()
+    assert marker.exists(), "no 'step 100/150' line arrived while the run was training:\n" + "\n".join(lines)
+    step_line = next(line for line in lines if line.startswith("step 100/150"))
+    assert "train/loss" in step_line and "steps/s" in step_line and "ETA" in step_line, step_line
+    assert any(line.startswith("training: 150 steps") for line in lines), lines
+    assert any(line.startswith("training done: step 150") for line in lines), lines
+    output = "\n".join(lines) + err
+    for notice in SILENCED:
+        assert notice not in output, f"{notice!r} was printed:\n{output[-4000:]}"
+    logs = tmp_path / "run" / "lightning_logs"
+    assert list(logs.glob("version_0/events.out.tfevents.*")), sorted(p.name for p in logs.rglob("*"))
+    assert (logs / "version_0" / "metrics.csv").is_file()
+    assert sorted(p.name for p in logs.iterdir()) == ["version_0"]  # both loggers in one folder
+
+
+def test_progress_bar_writes_whole_lines_to_a_pipe() -> None:
+    from fourierpc._bars import progress_bar
+
+    stream = io.StringIO()  # no terminal
+    bar = progress_bar(file=stream, total=3, desc="demos", unit="demo", mininterval=0)
+    for _ in range(3):
+        bar.update(1)
+    bar.close()
+    lines = stream.getvalue().splitlines()
+    assert "\r" not in stream.getvalue() and len(lines) == len(set(lines)) >= 2, lines
+    assert lines[0].startswith("demos:   0%") and "3/3" in lines[-1], lines
