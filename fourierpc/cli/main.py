@@ -295,7 +295,9 @@ def check_lightning_argv(argv: Sequence[str]) -> None:
 def _cli_class() -> type:
     from lightning.pytorch.cli import LightningCLI
 
-    class _FourierCLI(LightningCLI):
+    from fourierpc.cli.trainer_setup import TrainerSetup
+
+    class _FourierCLI(TrainerSetup, LightningCLI):
         """LightningCLI with fourierpc's argument links between data and model."""
 
         def add_arguments_to_parser(self, parser) -> None:  # noqa: ANN001
@@ -304,15 +306,6 @@ def _cli_class() -> type:
                 parser.link_arguments(f"data.init_args.{key}", f"model.init_args.{key}", apply_on="parse")
             for key in ("action_dim", "proprio_dim", "target_dim"):
                 parser.link_arguments(f"data.{key}", f"model.init_args.{key}", apply_on="instantiate")
-
-        def _instantiate_trainer(self, config: dict, callbacks: list) -> object:
-            """``logger: true`` (or unset) -> CSV + TensorBoard; plain progress lines when stdout is no terminal."""
-            from fourierpc.cli.trainer_setup import default_loggers, line_progress
-
-            config = dict(config)
-            if config.get("logger") is None or config.get("logger") is True:
-                config["logger"] = default_loggers(config.get("default_root_dir"))
-            return super()._instantiate_trainer(config, [*callbacks, *line_progress(config, callbacks)])
 
         def _data_config(self) -> object:
             data = self._get(self.config, "data")
@@ -405,9 +398,6 @@ def FourierCLI(args: Sequence[str] | None = None, run: bool = True, **kwargs: ob
     warnings.filterwarnings("ignore", message=r'\.fit\(ckpt_path="last"\) is set, but there is no last checkpoint')
     # A fit into a folder that holds checkpoints is a resume of that run (fourierpc.cli.resume refuses any other).
     warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")
-    from fourierpc.cli.trainer_setup import quiet_notices
-
-    quiet_notices()
     return cls(**options)
 
 

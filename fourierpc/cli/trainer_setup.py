@@ -5,7 +5,9 @@
 * [`line_progress`][fourierpc.cli.trainer_setup.line_progress]: the plain-line progress bar when stdout is no
   terminal ([`LineProgress`][fourierpc.callbacks.LineProgress]);
 * [`quiet_notices`][fourierpc.cli.trainer_setup.quiet_notices]: silences Lightning's and torch's notices that
-  say nothing to a user of the CLI.
+  say nothing to a user of the CLI;
+
+all three applied by [`TrainerSetup`][fourierpc.cli.trainer_setup.TrainerSetup], a base of the CLI class.
 """
 
 from __future__ import annotations
@@ -14,8 +16,27 @@ import logging
 import os
 import sys
 import warnings
+from typing import Any
 
-__all__ = ["default_loggers", "line_progress", "quiet_notices"]
+__all__ = ["TrainerSetup", "default_loggers", "line_progress", "quiet_notices"]
+
+
+class TrainerSetup:
+    """Mixin of fourierpc's LightningCLI: quiet notices, ``logger: true`` -> CSV + TensorBoard, progress lines.
+
+    Placed before ``LightningCLI`` among the bases; everything else is LightningCLI's.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        quiet_notices()  # before LightningCLI parses, instantiates and runs
+        super().__init__(*args, **kwargs)
+
+    def _instantiate_trainer(self, config: dict[str, Any], callbacks: list[Any]) -> Any:
+        """``logger: true`` (or unset) -> ``default_loggers``; plus ``line_progress``'s bar."""
+        config = dict(config)
+        if config.get("logger") is None or config.get("logger") is True:
+            config["logger"] = default_loggers(config.get("default_root_dir"))
+        return super()._instantiate_trainer(config, [*callbacks, *line_progress(config, callbacks)])  # type: ignore[misc]
 
 
 def default_loggers(root: str | None) -> list:
@@ -80,7 +101,7 @@ def quiet_notices() -> None:
 
     Lightning's "tensorboardX has been removed" notice and its litlogger and litmodels tips, torch's deprecation of
     ``isinstance(treespec, LeafSpec)`` (Lightning's own call) and "The number of training batches ... is smaller
-    than the logging interval" (a short epoch logs at its end all the same). Called by ``FourierCLI``.
+    than the logging interval" (a short epoch logs at its end all the same). Called when the CLI is built.
     """
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
         log = logging.getLogger(name)
