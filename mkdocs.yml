@@ -76,6 +76,7 @@ nav:
   - Reproducing the paper: reproducing.md
   - Experiments log:
       - "The learning-curve study (runs A-AO)": experiments/log.md
+      - "ManiSkill3 on a laptop": experiments/maniskill.md
   - Reference:
       - CLI: reference/cli.md
       - Configs: reference/configs.md

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -188,3 +189,45 @@ def test_demo_paths_and_multi_task_demo_arguments(tmp_path, capsys) -> None:
         with pytest.raises(SystemExit) as err:
             maniskill_demos_main(argv)
         assert err.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_rollouts_on_demonstration_seeds_are_warned_about(tmp_path) -> None:
+    """Evaluating on a demonstration's seed measures a training state: the callback says so."""
+    import types
+    import warnings
+
+    from fourierpc.callbacks import RolloutCallback
+
+    tasks = write_task_replays(tmp_path, ["PushCube-v1", "RollBall-v1"])  # episode seeds 10 and 11
+    dm = ManiSkillDataModule(tasks=tasks, root=str(tmp_path), num_workers=0, num_demos=1)
+    assert dm.demo_seeds() == {"PushCube-v1": [10], "RollBall-v1": [10]}
+    trainer = types.SimpleNamespace(datamodule=dm)
+    with pytest.warns(UserWarning, match=r"evaluation episodes of PushCube-v1 \(seeds 8-12\) replay demonstration"):
+        RolloutCallback(envs=None, episodes_per_task=5, seed=8).setup(trainer, None, "fit")  # type: ignore[arg-type]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        RolloutCallback(envs=None, episodes_per_task=5, seed=11).setup(trainer, None, "fit")  # type: ignore[arg-type]
+
+
+def test_demos_count_replayed_episodes_not_expert_successes(tmp_path) -> None:
+    """A success the replay tool could not convert is no demonstration: the next shard makes up for it."""
+    from fourierpc.integrations.maniskill import make_maniskill_demos_many
+    from fourierpc.integrations.maniskill.demos import _stamp
+
+    shards = tmp_path / "PushCube-v1" / "shards"
+    shards.mkdir(parents=True)
+    (shards / "settings.json").write_text(json.dumps(_stamp(0, 3, "pd_ee_delta_pos", 100)) + "\n")
+    for k, (successes, replayed) in enumerate([([0, 1, 2], [0, 2]), ([3, 4, 5], [3, 4, 5])]):
+        path = shards / f"shard_{k:04d}.pointcloud.pd_ee_delta_pos.physx_cpu.h5"
+        _write_replay(path, num_eps=len(replayed))
+        meta = json.loads(path.with_suffix(".json").read_text())
+        for entry, seed in zip(meta["episodes"], replayed, strict=True):
+            entry["episode_seed"] = seed
+        path.with_suffix(".json").write_text(json.dumps(meta))
+        done = {"index": k, "seeds": [3 * k, 3 * k + 1, 3 * k + 2], "successes": successes, "replayed": str(path)}
+        (shards / f"shard_{k:04d}.done.json").write_text(json.dumps(done))  # marked before replayed_seeds existed
+    made = make_maniskill_demos_many(["PushCube-v1"], num=3, out_dir=tmp_path, workers=1, shard_size=3, progress=False)
+    info = made["PushCube-v1"]
+    assert (info["shards"], info["resumed_shards"], info["successes"], info["replay_dropped"]) == (2, 2, 6, 1)
+    meta = json.loads(Path(info["replayed"]).with_suffix(".json").read_text())
+    assert [e["episode_seed"] for e in meta["episodes"]] == [0, 2, 3]

@@ -51,10 +51,11 @@ class PointReachEnv:
         kill_seeds: Sequence[int] = (),
         hang_seeds: Sequence[int] = (),
         ring: int = 8,
+        env_id: str | None = None,
     ) -> None:
         PointReachEnv.builds += 1
         self.name = "point_reach"
-        self.task = task
+        self.task = env_id or task  # env_id: how a multi-task checkpoint's spec names its task
         self.goal = ""
         self.action_dim = 2
         self.proprio_dim = 2
@@ -192,6 +193,39 @@ def test_failing_policy_runs_to_step_limit() -> None:
     assert all(not r.success and r.length == 12 and r.error is None for r in res.episodes)
     summary = res.summary
     assert summary["success_rate"] == 0.0 and summary["mean_length"] == 12.0 and summary["errors"] == 0
+
+
+class LeavingPolicy(GreedyPolicy):
+    """Greedy until it has reached the target once, then moves off along +x at full speed for good."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.reached: torch.Tensor | None = None
+
+    def select_action(self, obs: Observation, goal: Sequence[str]) -> torch.Tensor:
+        greedy = super().select_action(obs, goal)
+        if self.reached is None:
+            self.reached = torch.zeros(obs.batch_size, dtype=torch.bool)
+        self.reached |= (obs.target - obs.proprio).norm(dim=1) < TOL
+        away = torch.tensor([STEP, 0.0]).expand_as(greedy)
+        return torch.where(self.reached[:, None], away, greedy)
+
+
+def test_success_once_and_at_end() -> None:
+    """ManiSkill's two rates: reached once (``success``) against still solved at the last step."""
+    env = PointReachEnv  # terminates at a success, as ManiSkill's tasks do: without stop_on_success it goes on
+    kw = {"episodes": 4, "seed": 100, "num_envs": 4, "max_steps": 40, "progress": False}
+    stay = evaluate(GreedyPolicy(), env, stop_on_success=False, **kw)
+    leave = evaluate(LeavingPolicy(), env, stop_on_success=False, **kw)
+    stopped = evaluate(LeavingPolicy(), env, **kw)
+    assert all(r.success and r.success_at_end and r.length == 40 for r in stay.episodes)
+    assert all(r.success and not r.success_at_end and r.length == 40 for r in leave.episodes)
+    assert [r.length for r in stopped.episodes] == [steps_to_reach(s) for s in range(100, 104)]
+    assert all(r.success and r.success_at_end is None for r in stopped.episodes)  # ended at it: not recorded
+    assert "at end" not in format_summary_table([stopped]) and "at end" in format_summary_table([leave])
+    s = leave.summary
+    assert s["success_rate"] == 1.0 and s["success_at_end_rate"] == 0.0 and s["success_at_end_mean"] == 0.0
+    assert EvalResult.from_dict(leave.to_dict()).episodes == leave.episodes
 
 
 def test_two_policies_face_the_same_initial_states() -> None:
@@ -337,6 +371,45 @@ def test_summary_against_hand_count() -> None:
     assert lines[-1].split() == ["mean", "(tasks)", "4", "3", "0.833", "26.7", "1"]
 
 
+def test_multi_task_table_against_hand_computed_example() -> None:
+    """Four ManiSkill-like tasks, success once and at the end, a distance median, one task without it."""
+    d = "object_goal_distance_mm"
+
+    def ep(i: int, task: str, once: bool, end: bool, mm: float | None, error: str | None = None) -> EpisodeRecord:
+        return EpisodeRecord(i, i, once, 100, task, task, error=error, metrics={} if mm is None else {d: mm},
+                             success_at_end=end)  # fmt: skip
+
+    records = [
+        ep(0, "PushCube-v1", True, True, 40.0), ep(1, "PushCube-v1", True, False, 130.0),
+        ep(2, "PushCube-v1", False, False, 300.0), ep(3, "PushCube-v1", True, True, 60.0),
+        ep(4, "RollBall-v1", False, False, 1400.0), ep(5, "RollBall-v1", True, True, 20.0),
+        ep(6, "PokeCube-v1", False, False, 90.0, error="env.step failed: boom"), ep(7, "PokeCube-v1", True, True, 10.0),
+        ep(8, "PullCube-v1", False, False, None), ep(9, "PullCube-v1", False, False, None),
+    ]  # fmt: skip
+    s = summarize(records)
+    # PushCube: once 3/4, at end 2/4, median(40, 130, 300, 60) = 95; RollBall: 1/2, 1/2, median 710;
+    # PokeCube: 1/2, 1/2, the errored episode left out of the median: 10; PullCube: 0/2, no distance
+    assert s["tasks"]["PushCube-v1"]["successes_at_end"] == 2
+    assert s["tasks"]["PushCube-v1"]["median_metrics"] == {d: 95.0}
+    assert s["tasks"]["PokeCube-v1"]["median_metrics"] == {d: 10.0}
+    assert s["tasks"]["PullCube-v1"]["median_metrics"] == {}
+    assert s["success_mean"] == pytest.approx((0.75 + 0.5 + 0.5 + 0.0) / 4)
+    assert s["success_at_end_mean"] == pytest.approx((0.5 + 0.5 + 0.5 + 0.0) / 4)
+    assert s["success_rate"] == 0.5 and s["success_at_end_rate"] == 0.4
+    rows = [line.split() for line in format_summary_table([EvalResult("maniskill", {}, 0, records)]).splitlines()]
+    assert rows[0] == ["task", "episodes", "success", "rate", "at", "end", "rate", "at", "end", "mean", "len",
+                       "errors", "median", d]  # fmt: skip
+    assert rows[1:] == [
+        ["PokeCube-v1", "2", "1", "0.500", "1", "0.500", "100.0", "1", "10.0"],
+        ["PullCube-v1", "2", "0", "0.000", "0", "0.000", "100.0", "0", "-"],
+        ["PushCube-v1", "4", "3", "0.750", "2", "0.500", "100.0", "0", "95.0"],
+        ["RollBall-v1", "2", "1", "0.500", "1", "0.500", "100.0", "0", "710.0"],
+        ["mean", "(tasks)", "10", "5", "0.438", "4", "0.375", "100.0", "1"],
+    ]
+    old = [EpisodeRecord(r.episode, r.seed, r.success, r.length, r.task, r.goal) for r in records]
+    assert "at end" not in format_summary_table([EvalResult("maniskill", {}, 0, old)])  # files before the field
+
+
 def test_json_roundtrip_atomic(tmp_path) -> None:
     res = EvalResult("precision", {"clearance": np.float32(0.5)}, 4, _records(), checkpoint="c.ckpt", method="M+FF")
     path = tmp_path / "sub" / "r.json"
@@ -353,6 +426,7 @@ def test_json_roundtrip_atomic(tmp_path) -> None:
         "error": "boom",
         "total_reward": 0.0,
         "metrics": {},
+        "success_at_end": None,
     }
     assert data["summary"]["successes"] == 3
     back = read_results(path)

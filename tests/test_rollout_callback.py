@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 import lightning.pytorch as pl
@@ -114,6 +115,12 @@ def test_callback_logs_writes_and_survives_broken_envs(tmp_path, capsys) -> None
     res = read_results(folder / "epoch=0003_test_evaluate_PointReachEnv-1.json")
     assert res.env == REACH and res.env_kwargs == {"task": "reach2", "reset_error_seeds": [11]}
     assert res.method == "Greedy+FF" and res.extra["global_step"] == 8
+    assert res.checkpoint == str((Path(trainer.default_root_dir) / "checkpoints" / "step=8").resolve())
+    # the fit-end files are what `fourierpc report` reads: one training seed (the run), one checkpoint
+    from fourierpc.analysis.report import collect_success, load_rollout
+
+    success, _ = collect_success([load_rollout(folder / "epoch=0003_test_evaluate_PointReachEnv-1.json")])
+    assert success["Greedy+FF"]["reach2"].shape == (1, 1, 3)
     assert [(e.seed, e.success) for e in res.episodes] == [(10, True), (11, False), (12, True)]
     assert "reset exploded for seed 11" in res.episodes[1].error
     broken = read_results(folder / "epoch=0003_no_such_env.json")

@@ -35,7 +35,9 @@ ARGS = {
 GOALS = [f"reach target {s}" for s in range(20)]
 
 
-def _checkpoint(path, pickled: bool = False, eval_env: dict | None = None) -> Policy:
+def _checkpoint(
+    path, pickled: bool = False, eval_env: dict | None = None, eval_envs: list[dict] | None = None
+) -> Policy:
     """A Lightning-layout DiffusionPolicy checkpoint (class_path hyper-parameters, EMA weights).
 
     ``eval_env`` is stored as a datamodule's state (under its class name, as Lightning saves it).
@@ -48,6 +50,8 @@ def _checkpoint(path, pickled: bool = False, eval_env: dict | None = None) -> Po
     data = {"hyper_parameters": hp, "state_dict": state}
     if eval_env is not None:
         data["PointReachDataModule"] = {"epoch": 1, "eval_env": eval_env}
+    if eval_envs is not None:  # a multi-task datamodule's state (ManiSkill, RoboCasa)
+        data["PointReachDataModule"] = {"epoch": 1, "eval_envs": eval_envs}
     torch.save(data, path)
     return policy.eval()
 
@@ -113,6 +117,26 @@ def test_rollout_without_env_takes_the_checkpoints_env(tmp_path, capsys) -> None
         main(["rollout", str(plain), "--ckpt", str(ckpt), "--env", "precision"])
     with pytest.raises(SystemExit):
         main(["rollout", "--env", "precision"])
+
+
+def test_multi_task_checkpoint_rolls_out_the_task_named(tmp_path, capsys) -> None:
+    """A multi-task checkpoint stores one env per task; --env-kwargs' env_id picks one, none is an error."""
+    ckpt = tmp_path / "multi.ckpt"
+    env = "test_evaluate:PointReachEnv"
+    specs = [{"name": env, "env_id": t, "max_episode_steps": 2} for t in ("PushCube-v1", "RollBall-v1")]
+    _checkpoint(ckpt, eval_envs=specs)
+    out = tmp_path / "r.json"
+    argv = ["rollout", str(ckpt), "--episodes", "1", "--no-progress", "--out", str(out)]
+    assert main(argv) == 2
+    assert "trained on 2 tasks (PushCube-v1, RollBall-v1); --env-kwargs names none" in capsys.readouterr().err
+    assert main([*argv, "--env-kwargs", '{"env_id": "PokeCube-v1"}']) == 2
+    assert "names 'PokeCube-v1', not one of them" in capsys.readouterr().err
+    assert main([*argv, "--env-kwargs", '{"env_id": "RollBall-v1"}']) == 0
+    res = read_results(out)
+    assert res.episodes[0].task == "RollBall-v1" and res.env_kwargs == {"env_id": "RollBall-v1", "max_episode_steps": 2}
+    _checkpoint(ckpt, eval_envs=specs[:1])
+    assert main(argv) == 0  # one task: no need to name it
+    assert read_results(out).episodes[0].task == "PushCube-v1"
 
 
 def test_pickled_checkpoint_needs_trust(tmp_path, capsys) -> None:

@@ -166,3 +166,48 @@ def test_end_effector_frame_reads_the_tcp_pose_of_a_real_reset(demos, env) -> No
     poses = cache.vector(0, "ee_pose")
     assert poses.shape == (cache.episode_lengths[0], 7)
     np.testing.assert_allclose(poses, cache.proprio(0)[:, -7:], atol=1e-6)
+
+
+def test_tcp_heading_is_the_root_frame_that_actions_move_in() -> None:
+    """The premise of the TCP-frame lever (studies/maniskill/ego_frame.yaml), on RollBall (robot turned -90 deg).
+
+    ``pd_ee_delta_pos`` moves the TCP in the robot root's axes, and the TCP's heading is the root's, so
+    ``EndEffectorFrame(rotation="yaw")`` expresses the cloud in the axes the actions already live in: the
+    same action means the same motion of the gripper relative to the scene on every task.
+    """
+    from fourierpc.frames import EndEffectorFrame, quaternion_matrix
+    from fourierpc.integrations.maniskill import ManiSkillEnv
+
+    env = ManiSkillEnv("RollBall-v1", max_episode_steps=100)
+    try:
+        obs = env.reset(seed=3)
+        root = quaternion_matrix(env._unwrapped.agent.robot.pose.q.reshape(1, 4).float())[0]
+        tcp = quaternion_matrix(obs.ee_pose[:, 3:].float())[0]
+        root_yaw = float(torch.atan2(root[1, 0], root[0, 0]))
+        tcp_yaw = float(torch.atan2(tcp[1, 0], tcp[0, 0]))
+        assert abs(np.degrees(root_yaw) + 90.0) < 0.1 and abs(np.degrees(tcp_yaw - root_yaw)) < 3.0
+        before = obs.ee_pose[0, :3].clone()
+        for _ in range(5):
+            obs, *_ = env.step(np.array([1.0, 0.0, 0.0, 1.0], np.float32))  # +x of the root: world -y here
+        moved = obs.ee_pose[0, :3] - before
+        assert float(moved[1]) < -0.05 and abs(float(moved[0])) < 0.3 * abs(float(moved[1]))
+        frame = EndEffectorFrame(rotation="yaw", target_dims=3)
+        seen = frame.observation(obs)
+        rel = obs.target[0, :2] - obs.ee_pose[0, :2]  # the goal, about 1.2 m beyond the ball along world -y
+        assert float(seen.target[0, 0]) == pytest.approx(float(-rel[1]), abs=0.06)  # ... ahead: along +x
+    finally:
+        env.close()
+
+
+def test_an_emptied_cloud_becomes_the_tcp_point() -> None:
+    """A frame whose preprocessing leaves nothing (the arm out of the workspace box) still has one point."""
+    from fourierpc.integrations.maniskill import ManiSkillEnv, maniskill_preprocessor
+
+    nothing = maniskill_preprocessor(crop_min=(5.0, 5.0, 5.0), crop_max=(6.0, 6.0, 6.0))  # a box with no scene in it
+    env = ManiSkillEnv("PushCube-v1", preprocessor=nothing)
+    try:
+        obs = env.reset(seed=0)
+        assert obs.points.shape == (1, 1, 3) and env.empty_frames == 1
+        torch.testing.assert_close(obs.points[0, 0], obs.ee_pose[0, :3])
+    finally:
+        env.close()

@@ -165,6 +165,9 @@ class RolloutCallback(Callback):
         obs_transform: Applied to every observation batch before the policy sees it (e.g.
             ``GaussianJitter(sigma=0.05, train_only=False)``, the paper's rollout-time noise ablation).
         progress: Show a progress bar (episodes done, running success) on rank 0 while evaluating.
+        stop_on_success: End each episode at its first success (``True``), or run every episode to its step
+            limit (``False``: ManiSkill's protocol, which reports ``success_once`` and ``success_at_end``;
+            the table's ``at end`` column then says whether the task was still solved at the last step).
 
     Attributes:
         history: One entry per evaluation: ``{"tag", "epoch", "global_step", "metrics"}``.
@@ -191,6 +194,7 @@ class RolloutCallback(Callback):
         method: str | None = None,
         obs_transform: nn.Module | None = None,
         progress: bool = True,
+        stop_on_success: bool = True,
     ) -> None:
         super().__init__()
         if envs is not None and (isinstance(envs, str | Mapping) or not envs):
@@ -220,6 +224,7 @@ class RolloutCallback(Callback):
         self.method = method
         self.obs_transform = obs_transform
         self.progress = progress
+        self.stop_on_success = bool(stop_on_success)
         self.history: list[dict[str, Any]] = []
         self.last_results: list[EvalResult] = []
         self.last_files: list[Path] = []
@@ -259,6 +264,7 @@ class RolloutCallback(Callback):
                     f"{type(dm).__name__} has no eval_envs(); list the envs in the callback's init_args"
                 )
             self._set_envs(eval_envs())
+        self._warn_on_demo_seeds(dm)
         env_name = getattr(dm, "env_name", None)
         kwargs_of = getattr(dm, "eval_env_kwargs", None)
         if not env_name or not callable(kwargs_of):
@@ -271,6 +277,25 @@ class RolloutCallback(Callback):
             else:
                 continue
             self._specs[i] = resolve_env_spec(self.envs[i])
+
+    def _warn_on_demo_seeds(self, dm: Any) -> None:
+        """Warn when an evaluation episode resets with the seed of a demonstration the policy trains on."""
+        demo_seeds = getattr(dm, "demo_seeds", None)
+        if not callable(demo_seeds):
+            return
+        used = demo_seeds()
+        evaluated = set(range(self.seed, self.seed + self.episodes_per_task))
+        for spec in self.envs:
+            task = (spec.get("env_id") or spec.get("env_name")) if isinstance(spec, dict) else None
+            both = sorted(evaluated & set(used.get(str(task), ()))) if task else []
+            if both:
+                warnings.warn(
+                    f"RolloutCallback: {len(both)} of the {self.episodes_per_task} evaluation episodes of {task} "
+                    f"(seeds {self.seed}-{self.seed + self.episodes_per_task - 1}) replay demonstration seeds "
+                    f"({both[0]}..{both[-1]}): they measure training states; set the callback's seed above "
+                    f"{max(used[str(task)])}",
+                    stacklevel=2,
+                )
 
     def on_train_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Evaluate after every ``every_n_epochs``-th epoch and log the metrics."""
@@ -352,7 +377,7 @@ class RolloutCallback(Callback):
                         policy, spec, episode_ids=ids, seed=self.seed, num_workers=self.num_workers,
                         num_envs=self.num_envs, max_steps=self.max_steps, episode_timeout=self.episode_timeout,
                         progress=self.progress and rank == 0, record_episode=record, record_points=self.visual_points,
-                        obs_transform=self.obs_transform,
+                        obs_transform=self.obs_transform, stop_on_success=self.stop_on_success,
                     )  # fmt: skip
                 except EnvBuildError as err:
                     warnings.warn(f"RolloutCallback: env {label!r} could not be built: {err}", stacklevel=2)
@@ -369,6 +394,7 @@ class RolloutCallback(Callback):
                         seed=self.seed,
                         episodes=episodes,
                         method=self.method or _method_of(pl_module),
+                        checkpoint=_model_label(trainer),
                         extra={"tag": tag, "epoch": trainer.current_epoch, "global_step": trainer.global_step},
                         frames=local.frames,
                     )
@@ -398,6 +424,8 @@ class RolloutCallback(Callback):
             for task, stats in summarize(res.episodes)["tasks"].items():
                 key = task if f"rollout/{task}/success" not in metrics else f"{task}@{label}"
                 metrics[f"rollout/{key}/success"] = float(stats["success_rate"])
+                if "success_at_end_rate" in stats:
+                    metrics[f"rollout/{key}/success_at_end"] = float(stats["success_at_end_rate"])
                 metrics[f"rollout/{key}/length"] = float(stats["mean_length"])
                 metrics[f"rollout/{key}/errors"] = float(stats["errors"])
                 for name, value in stats.get("median_metrics", {}).items():
@@ -422,6 +450,15 @@ class RolloutCallback(Callback):
                     if hasattr(experiment, "add_text"):
                         experiment.add_text(f"rollout/{label}/visual", str(path), trainer.global_step)
         return written
+
+
+def _model_label(trainer: Trainer) -> str:
+    """``<run>/checkpoints/step=N``: the evaluated model, named as its run's checkpoint of that step.
+
+    ``fourierpc report`` groups files by checkpoint and takes the training seed from the run folder, so
+    the fit-end tables of several runs (``trainer.default_root_dir`` each) can be reported together.
+    """
+    return str(Path(trainer.default_root_dir).resolve() / "checkpoints" / f"step={trainer.global_step}")
 
 
 def _method_of(pl_module: LightningModule) -> str | None:

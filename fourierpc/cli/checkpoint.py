@@ -40,24 +40,33 @@ def load_policy(checkpoint: str | os.PathLike[str], device: str = "cpu", weights
 
 
 def checkpoint_env(
-    checkpoint: str | os.PathLike[str] | Mapping[str, Any], weights_only: bool = True
+    checkpoint: str | os.PathLike[str] | Mapping[str, Any], weights_only: bool = True, task: str | None = None
 ) -> dict[str, Any] | None:
-    """The env spec a checkpoint was trained for: the ``eval_env`` its datamodule stored, if any.
+    """The env spec a checkpoint was trained for: the ``eval_env`` (or ``eval_envs``) its datamodule stored.
 
     Lightning saves a datamodule's ``state_dict()`` in the checkpoint under the datamodule's class name; a
     datamodule that stores ``eval_env`` there (``{"name": "precision", **eval_env_kwargs()}``) thereby says
-    which env evaluates the checkpoint.
+    which env evaluates the checkpoint. A multi-task datamodule (ManiSkill, RoboCasa) stores ``eval_envs``,
+    one spec per task trained on; ``task`` (an ``env_id`` / ``env_name``) picks one of them.
 
     Args:
         checkpoint: Checkpoint path, or an already loaded checkpoint dict.
         weights_only: Passed to ``torch.load`` when ``checkpoint`` is a path.
+        task: The task wanted from a multi-task checkpoint (``None``: its only task).
 
     Returns:
         A copy of the spec (``{"name": ..., **kwargs}``), or ``None`` when no datamodule state names one.
 
+    Raises:
+        ValueError: If a multi-task checkpoint has several tasks and ``task`` names none of them.
+
     Example:
         >>> checkpoint_env({"state_dict": {}, "PrecisionDataModule": {"eval_env": {"name": "precision"}}})
         {'name': 'precision'}
+        >>> many = {"M": {"eval_envs": [{"name": "maniskill", "env_id": "PushCube-v1"},
+        ...                            {"name": "maniskill", "env_id": "RollBall-v1"}]}}
+        >>> checkpoint_env(many, task="RollBall-v1")
+        {'name': 'maniskill', 'env_id': 'RollBall-v1'}
         >>> checkpoint_env({"state_dict": {}}) is None
         True
     """
@@ -71,4 +80,18 @@ def checkpoint_env(
         spec = value.get("eval_env") if isinstance(value, Mapping) else None
         if isinstance(spec, Mapping) and isinstance(spec.get("name"), str):
             return dict(spec)
+    for value in data.values():
+        specs = value.get("eval_envs") if isinstance(value, Mapping) else None
+        if not isinstance(specs, list) or not specs or not all(isinstance(s, Mapping) for s in specs):
+            continue
+        names = [str(s.get("env_id") or s.get("env_name") or s.get("name")) for s in specs]
+        if task is None and len(specs) == 1:
+            return dict(specs[0])
+        if task in names:
+            return dict(specs[names.index(task)])
+        wanted = "names none" if task is None else f"names {task!r}, not one"
+        raise ValueError(
+            f"the checkpoint was trained on {len(specs)} tasks ({', '.join(names)}); --env-kwargs {wanted} of them: "
+            f'give --env-kwargs \'{{"env_id": "{names[0]}"}}\' (env_name for robosuite)'
+        )
     return None

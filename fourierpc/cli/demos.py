@@ -196,6 +196,8 @@ def maniskill_demos_main(argv: list[str]) -> int:
     for env_id in envs:
         info = made[env_id]
         resumed = f", {info['resumed_shards']} shards resumed" if info["resumed_shards"] else ""
+        if info["replay_dropped"]:
+            resumed += f", {info['replay_dropped']} expert successes the replay could not convert"
         print(
             f"{env_id}: {args.num} demos ({info['attempts']} attempts, expert success rate "
             f"{info['success_rate']:.2f}{resumed}); point clouds in {info['replayed']}"

@@ -104,6 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_false",
         help="Load checkpoints that hold pickled objects (runs their code: only for files you trust).",
     )
+    p.add_argument(
+        "--run-to-end",
+        dest="stop_on_success",
+        action="store_false",
+        help="Run every episode to its step limit instead of ending it at its first success (ManiSkill's "
+        "protocol: the table's 'at end' column is success at the last step, 'success' ManiSkill's success_once).",
+    )
     p.add_argument("--no-progress", dest="progress", action="store_false", help="Hide the progress bar.")
     p.set_defaults(weights_only=True)
     return p
@@ -154,7 +161,12 @@ def rollout_main(argv: Sequence[str]) -> int:
     if args.env is not None:
         env = {"name": args.env, **env_kwargs}
     else:
-        trained = checkpoint_env(args.ckpt, weights_only=args.weights_only)
+        try:
+            task = env_kwargs.get("env_id") or env_kwargs.get("env_name")
+            trained = checkpoint_env(args.ckpt, weights_only=args.weights_only, task=task)
+        except ValueError as err:
+            print(f"fourierpc rollout: error: {args.ckpt!r}: {err}", file=sys.stderr)
+            return 2
         if trained is None:
             print(
                 f"fourierpc rollout: error: {args.ckpt!r} does not name the env it was trained for "
@@ -178,6 +190,7 @@ def rollout_main(argv: Sequence[str]) -> int:
             progress=args.progress,
             record_episode=0 if args.animation else None,
             obs_transform=_jitter(args.obs_jitter),
+            stop_on_success=args.stop_on_success,
         )
     except (EnvBuildError, ValueError) as err:  # ValueError: the checkpoint does not fit the env
         print(f"fourierpc rollout: error: {err}", file=sys.stderr)

@@ -24,6 +24,9 @@ trainer:
         envs: null                         # the tasks of data.init_args.tasks, observed as the demos were
         every_n_epochs: 30
         episodes_per_task: 100             # the paper's 100 rollouts per ManiSkill task
+        seed: 2000                         # episodes 2000-2099: the report range, never a demo's seed (demos: 0 up)
+        stop_on_success: false             # whole episodes: success_once (success) and success_at_end (at end)
+        num_workers: 2                     # env worker processes
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
         dirpath: ${....default_root_dir}/checkpoints   # = trainer.default_root_dir/checkpoints; `--ckpt_path last` resumes from it

@@ -2,14 +2,15 @@
 # extends: maniskill.yaml
 #
 # The documented small-scale chain (docs/guide/simulation.md), on a 2-core CPU:
-#   fourierpc demos maniskill --env all --num 30 --out data/maniskill
+#   fourierpc demos maniskill --env all --num 50 --out data/maniskill
 #   fourierpc fit --config maniskill_quick.yaml
+# maniskill_quick_noff.yaml is the same with Cartesian point features (the paper's comparison).
 # Sizes and the CPU-budget recipe (no dropout, log-normal noise levels, lr 1e-3 with warm-up) follow
 # precision.yaml; the goal encoder is the packaged offline sentence encoder instead of CLIP. Inputs as the
 # paper's (no proprioception, the target token), as maniskill.yaml.
 trainer:
   max_epochs: -1
-  max_steps: 2000               # about 8 minutes of a free 2-core CPU (four tasks x 30 demos)
+  max_steps: 4000
   default_root_dir: runs/maniskill_quick
   check_val_every_n_epoch: 10
   gradient_clip_val: 1.0
@@ -18,8 +19,10 @@ trainer:
       init_args:
         envs: null                    # the four tasks of data.init_args.tasks
         every_n_epochs: 0             # only at fit end
-        episodes_per_task: 10
-        seed: 0
+        episodes_per_task: 50
+        seed: 2000                    # episodes 2000-2049: the report range (demos use seeds 0 up, levers were chosen on 1000 up)
+        stop_on_success: false        # whole episodes: success once (success) and at the end (at end)
+        num_workers: 2                # env worker processes
         at_fit_end: true
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
@@ -64,6 +67,6 @@ data:
     tasks: [PullCube-v1, PushCube-v1, PokeCube-v1, RollBall-v1]
     root: data/maniskill
     cache_dir: data/maniskill/cache_quick
-    num_demos: 30
+    num_demos: 50
     batch_size: 32
     num_workers: 2

@@ -15,7 +15,7 @@ groups them by method, checkpoint and training seed.
   "seed": 0,
   "episodes": [
     {"episode": 0, "seed": 0, "success": true, "length": 41, "task": "precision", "goal": "insert the peg",
-     "error": null, "total_reward": 1.0}
+     "error": null, "total_reward": 1.0, "metrics": {}, "success_at_end": null}
   ],
   "summary": {"episodes": 1, "successes": 1, "success_rate": 1.0, "success_mean": 1.0, "mean_length": 41.0,
               "errors": 0, "tasks": {"precision": {"episodes": 1, "successes": 1, "success_rate": 1.0,
@@ -74,6 +74,10 @@ class EpisodeRecord:
         metrics: Continuous measures of the episode's last step that the env reports in
             ``info["metrics"]`` (e.g. the precision task's ``distance_mm`` and ``yaw_error_deg``, a ManiSkill
             task's ``object_goal_distance_mm``); empty when the env reports none.
+        success_at_end: Whether ``info["success"]`` held at the episode's last step (ManiSkill's
+            ``success_at_end``, where ``success`` is its ``success_once``), recorded when episodes run to
+            their step limit (``stop_on_success=False``); ``None`` when the evaluation ended each episode at
+            its first success (the two would agree) and in files written before it was recorded.
     """
 
     episode: int
@@ -85,6 +89,7 @@ class EpisodeRecord:
     error: str | None = None
     total_reward: float = 0.0
     metrics: dict[str, float] = field(default_factory=dict)
+    success_at_end: bool | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (the keys of the ``episodes`` entries)."""
@@ -118,6 +123,9 @@ class EpisodeRecord:
                 raise ValueError(f"{where}: {key!r} must be an integer, got {data[key]!r}")
         if data["error"] is not None and not isinstance(data["error"], str):
             raise ValueError(f"{where}: 'error' must be a string or null, got {data['error']!r}")
+        at_end = data.get("success_at_end")
+        if at_end is not None and not isinstance(at_end, bool):
+            raise ValueError(f"{where}: 'success_at_end' must be true/false or null, got {at_end!r}")
         reward = data.get("total_reward")
         metrics = data.get("metrics") or {}
         if not isinstance(metrics, Mapping) or not all(
@@ -134,6 +142,7 @@ class EpisodeRecord:
             error=data["error"],
             total_reward=float("nan") if reward is None else float(reward),
             metrics={str(k): float(v) for k, v in metrics.items()},
+            success_at_end=at_end,
         )
 
 
@@ -146,7 +155,7 @@ def _task_stats(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
         vals = [r.metrics[name] for r in records if name in r.metrics and r.error is None]
         if vals:
             medians[name] = float(np.median(vals))
-    return {
+    out: dict[str, Any] = {
         "episodes": n,
         "successes": int(successes),
         "success_rate": successes / n if n else 0.0,
@@ -154,6 +163,11 @@ def _task_stats(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
         "errors": sum(r.error is not None for r in records),
         "median_metrics": medians,
     }
+    if n and all(r.success_at_end is not None for r in records):
+        at_end = sum(bool(r.success_at_end) for r in records)
+        out["successes_at_end"] = int(at_end)
+        out["success_at_end_rate"] = at_end / n
+    return out
 
 
 def summarize(records: Iterable[EpisodeRecord]) -> dict[str, Any]:
@@ -167,7 +181,8 @@ def summarize(records: Iterable[EpisodeRecord]) -> dict[str, Any]:
         ``success_rate`` is over all episodes, ``success_mean`` is the mean of the per-task success rates
         (they differ when tasks have different episode counts), ``tasks`` maps each task to its own
         ``episodes``, ``successes``, ``success_rate``, ``mean_length``, ``errors`` and ``median_metrics``
-        (the median over episodes without an error of each ``EpisodeRecord.metrics`` entry).
+        (the median over episodes without an error of each ``EpisodeRecord.metrics`` entry); where every
+        record has ``success_at_end``, also ``successes_at_end`` and ``success_at_end_rate`` (overall too).
     """
     records = list(records)
     by_task: dict[str, list[EpisodeRecord]] = {}
@@ -176,6 +191,8 @@ def summarize(records: Iterable[EpisodeRecord]) -> dict[str, Any]:
     tasks = {task: _task_stats(rs) for task, rs in sorted(by_task.items())}
     out = _task_stats(records)
     out["success_mean"] = float(np.mean([t["success_rate"] for t in tasks.values()])) if tasks else 0.0
+    if "success_at_end_rate" in out:
+        out["success_at_end_mean"] = float(np.mean([t["success_at_end_rate"] for t in tasks.values()]))
     out["tasks"] = tasks
     return out
 
@@ -339,8 +356,10 @@ def format_summary_table(results: Sequence[EvalResult] | Mapping[str, Mapping[st
             precision          10        7  0.700      41.3       0
             mean (tasks)       10        7  0.700      41.3       0
 
-        Envs that report continuous metrics (``EpisodeRecord.metrics``) get one ``median <name>`` column
-        each (e.g. ``median distance_mm``, ``median yaw_error_deg`` for the precision task).
+        Where every episode recorded ``success_at_end``, an ``at end`` column (successes at the last step)
+        and ``rate at end`` follow ``rate``. Envs that report continuous metrics (``EpisodeRecord.metrics``)
+        get one ``median <name>`` column each (e.g. ``median distance_mm``, ``median yaw_error_deg`` for the
+        precision task). The mean row's rates are the means of the per-task rates.
     """
     if isinstance(results, Mapping):
         tasks = dict(results)
@@ -348,7 +367,21 @@ def format_summary_table(results: Sequence[EvalResult] | Mapping[str, Mapping[st
         records = [r for res in results for r in res.episodes]
         tasks = summarize(records)["tasks"]
     metric_names = sorted({m for t in tasks.values() for m in t.get("median_metrics", {})})
-    header = ("task", "episodes", "success", "rate", "mean len", "errors", *(f"median {m}" for m in metric_names))
+    at_end = bool(tasks) and all("success_at_end_rate" in t for t in tasks.values())
+    end_head = ("at end", "rate at end") if at_end else ()
+    header = (
+        "task",
+        "episodes",
+        "success",
+        "rate",
+        *end_head,
+        "mean len",
+        "errors",
+        *(f"median {m}" for m in metric_names),
+    )
+
+    def ends(t: Mapping[str, Any]) -> tuple[str, ...]:
+        return (str(t["successes_at_end"]), f"{t['success_at_end_rate']:.3f}") if at_end else ()
 
     def medians(t: Mapping[str, Any]) -> tuple[str, ...]:
         got = t.get("median_metrics", {})
@@ -360,6 +393,7 @@ def format_summary_table(results: Sequence[EvalResult] | Mapping[str, Mapping[st
             str(t["episodes"]),
             str(t["successes"]),
             f"{t['success_rate']:.3f}",
+            *ends(t),
             f"{t['mean_length']:.1f}",
             str(t["errors"]),
             *medians(t),
@@ -374,6 +408,14 @@ def format_summary_table(results: Sequence[EvalResult] | Mapping[str, Mapping[st
                 str(sum(t["episodes"] for t in vals)),
                 str(sum(t["successes"] for t in vals)),
                 f"{np.mean([t['success_rate'] for t in vals]):.3f}",
+                *(
+                    (
+                        str(sum(t["successes_at_end"] for t in vals)),
+                        f"{np.mean([t['success_at_end_rate'] for t in vals]):.3f}",
+                    )
+                    if at_end
+                    else ()
+                ),
                 f"{np.mean([t['mean_length'] for t in vals]):.1f}",
                 str(sum(t["errors"] for t in vals)),
                 *("" for _ in metric_names),

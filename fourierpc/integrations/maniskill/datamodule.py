@@ -192,6 +192,34 @@ class ManiSkillDataModule(BaseDataModule):
                 out.append(str(env_id))
         return out
 
+    def demo_seeds(self) -> dict[str, list[int]]:
+        """The episode seeds of the demonstrations trained on, per env id (from the JSON sidecars).
+
+        A ``RolloutCallback`` warns when its evaluation seeds replay one of them (an evaluation on
+        training states). Files that are not there yet (demos still to be made) give nothing.
+
+        Returns:
+            ``{env_id: [episode_seed, ...]}`` of the used episodes (after ``successful_only`` and ``num_demos``).
+        """
+        out: dict[str, list[int]] = {}
+        for i, p in enumerate(self.paths):
+            if not Path(p).with_suffix(".json").is_file():
+                continue
+            env_id = read_trajectory_index(p)["env_info"]["env_id"]
+            if self.task_ids is not None and i < len(self.task_ids):
+                env_id = self.task_ids[i]
+            seeds = [int(e["episode_seed"]) for e in self.episodes(p) if e.get("episode_seed") is not None]
+            out.setdefault(str(env_id), []).extend(seeds)
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """Training progress (see ``BaseDataModule``) plus ``eval_envs``: one env spec per task trained on.
+
+        Checkpoints thereby say which envs evaluate them (``fourierpc rollout CKPT --env-kwargs
+        '{"env_id": ...}'`` picks one task; see [`checkpoint_env`][fourierpc.cli.checkpoint.checkpoint_env]).
+        """
+        return {**super().state_dict(), "eval_envs": self.eval_envs()}
+
     def eval_envs(self) -> list[dict[str, Any]]:
         """Env specs of the tasks trained on, for a ``RolloutCallback`` without ``envs`` (one per task).
 

@@ -167,8 +167,24 @@ def _run_shard(env_id: str, index: int, seeds: list[int], folder: str, control_m
     ok = record_seeds(env_id, seeds, root / f"{stem}.h5", max_episode_steps=max_steps)
     replayed = str(_replay(root / f"{stem}.h5", control_mode)) if ok else None
     done = {"index": index, "seeds": seeds, "successes": ok, "replayed": replayed}
+    done["replayed_seeds"] = _replayed_seeds(done)
     atomic_write_text(root / f"{stem}.done.json", json.dumps(done) + "\n")
     return done
+
+
+def _replayed_seeds(record: dict[str, Any]) -> list[int]:
+    """Seeds of the episodes a shard's replayed file holds.
+
+    ManiSkill's replay tool drops an episode whose conversion to the replay's controller fails (a
+    motion-planned ``pd_joint_pos`` episode that ``pd_ee_delta_pos`` does not reproduce), so a shard can
+    hold fewer demonstrations than its expert's successes; only these count.
+    """
+    if "replayed_seeds" in record:
+        return [int(s) for s in record["replayed_seeds"]]
+    if not record.get("replayed") or not Path(record["replayed"]).with_suffix(".json").is_file():
+        return []
+    meta = json.loads(Path(record["replayed"]).with_suffix(".json").read_text())
+    return [int(e["episode_seed"]) for e in meta["episodes"]]
 
 
 def _merge(env_id: str, shards: list[dict], num: int, target: Path) -> None:
@@ -230,7 +246,8 @@ def make_maniskill_demos_many(
 
     Returns:
         Per task: ``{"replayed": path, "attempts": int, "successes": int, "success_rate": float,
-        "shards": int, "resumed_shards": int}`` (attempts and rate over the shards the demos come from).
+        "replay_dropped": int, "shards": int, "resumed_shards": int}`` (over the shards the demos come from;
+        ``successes`` are the expert's, ``replay_dropped`` the successes the replay tool could not convert).
 
     Raises:
         ValueError: On ``num < 1``, ``workers < 1`` or ``shard_size < 1``.
@@ -254,14 +271,15 @@ def make_maniskill_demos_many(
         done[env_id] = {}
         for f in sorted(folder.glob("shard_*.done.json")):
             record = json.loads(f.read_text())
+            record["replayed_seeds"] = _replayed_seeds(record)  # shards marked before it was recorded
             done[env_id][int(record["index"])] = record
         resumed[env_id] = len(done[env_id])
 
     def prefix(env_id: str) -> tuple[int, int]:
-        """Successes in the contiguous completed shards 0..k-1, and k."""
+        """Replayed demonstrations in the contiguous completed shards 0..k-1, and k."""
         total, k = 0, 0
         while k in done[env_id] and total < num:
-            total += len(done[env_id][k]["successes"])
+            total += len(done[env_id][k]["replayed_seeds"])
             k += 1
         return total, k
 
@@ -278,7 +296,7 @@ def make_maniskill_demos_many(
             for env_id in env_ids:
                 if satisfied(env_id):
                     continue
-                got = sum(len(r["successes"]) for r in done[env_id].values())
+                got = sum(len(r["replayed_seeds"]) for r in done[env_id].values())
                 tried = sum(len(r["seeds"]) for r in done[env_id].values())
                 rate = max(got / tried, 0.05) if tried else 1.0
                 if tried > 20 * num + 10 * shard_size:
@@ -320,6 +338,7 @@ def make_maniskill_demos_many(
             "attempts": attempts,
             "successes": successes,
             "success_rate": successes / max(attempts, 1),
+            "replay_dropped": successes - sum(len(r["replayed_seeds"]) for r in used),
             "shards": k,
             "resumed_shards": resumed[env_id],
         }

@@ -139,6 +139,7 @@ class ManiSkillEnv:
         self._generator = torch.Generator()
         self._elapsed = 0
         self.last_raw: dict[str, Any] | None = None
+        self.empty_frames = 0
 
     # ----- helpers -----
     def segmentation_ids(self, names: Sequence[str] = ("table-workspace", "ground")) -> list[int]:
@@ -164,14 +165,16 @@ class ManiSkillEnv:
         seg = obs["pointcloud"].get("segmentation")
         params = obs["sensor_param"]
         extr = torch.stack([_as_tensor(params[c]["extrinsic_cv"]) for c in params], dim=1)  # [B, V, 3, 4]
+        ee_pose = ee_pose_from_obs(obs)
         clouds = []
         for b in range(self.num_envs):
             pts, depth = pointcloud_frame(xyzw[b], None if seg is None else seg[b], extr[b], self.drop_segmentation_ids)
             cloud = self.preprocessor.from_points(pts.cpu(), None if depth is None else depth.cpu(), self._generator)
+            if cloud.shape[0] == 0:
+                cloud = self._stand_in_point(ee_pose, b)
             clouds.append(Observation(points=cloud[None]))
         out = Observation.collate(clouds)
         proprio = proprio_from_obs(obs, self.proprio_keys)
-        ee_pose = ee_pose_from_obs(obs)
         out = out.replace(
             proprio=None if proprio is None else proprio.reshape(self.num_envs, -1),
             target=self.target(),
@@ -179,6 +182,21 @@ class ManiSkillEnv:
         )
         self.last_raw = {"xyzw": xyzw, "segmentation": seg, "extrinsic_cv": extr}
         return out.to(self.device)
+
+    def _stand_in_point(self, ee_pose: Tensor | None, b: int) -> Tensor:
+        """The one point of a frame whose cloud preprocessing emptied: the TCP's position.
+
+        A policy that moves the arm out of the camera's workspace box (RollBall's ball rolled away) leaves
+        no point to encode; the gripper's own position is the one thing the robot always knows, so the
+        frame holds that point (``empty_frames`` counts them) instead of failing the whole evaluation.
+        """
+        if ee_pose is None:
+            raise ValueError(
+                f"ManiSkillEnv({self.env_id!r}): preprocessing left no points ({self.preprocessor.last_stats}) and "
+                "the observation has no extra/tcp_pose to stand in for them"
+            )
+        self.empty_frames += 1
+        return ee_pose.reshape(self.num_envs, 7)[b, :3].detach().cpu().float().reshape(1, 3)
 
     # ----- Env protocol -----
     def reset(self, seed: int | Sequence[int] | None = None) -> Observation:

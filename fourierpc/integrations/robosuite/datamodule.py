@@ -353,6 +353,14 @@ class RoboCasaDataModule(BaseDataModule):
                 out.append(str(name))
         return out
 
+    def state_dict(self) -> dict[str, Any]:
+        """Training progress (see ``BaseDataModule``) plus ``eval_envs``: one env spec per task trained on.
+
+        Checkpoints thereby say which envs evaluate them (``fourierpc rollout CKPT --env-kwargs
+        '{"env_id": ...}'`` picks one task; see [`checkpoint_env`][fourierpc.cli.checkpoint.checkpoint_env]).
+        """
+        return {**super().state_dict(), "eval_envs": self.eval_envs()}
+
     def eval_envs(self) -> list[dict[str, Any]]:
         """Env specs of the tasks trained on, for a ``RolloutCallback`` without ``envs`` (one per task).
 

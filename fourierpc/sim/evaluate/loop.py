@@ -117,7 +117,9 @@ def evaluate(
             none); an episode over it fails (a hung worker is killed and replaced).
         progress: Show a tqdm progress bar (plain lines every 30 s when stderr is no terminal).
         episode_ids: Run exactly these episode indices (e.g. ``range(rank, n, world)`` under DDP).
-        stop_on_success: End an episode at its first success.
+        stop_on_success: End an episode at its first success. ``False``: run it to its step limit, also past
+            a termination at a success (ManiSkill terminates an episode when it is solved), so that
+            ``EpisodeRecord.success_at_end`` says whether it was still solved at the end.
         record_episode: Keep the point clouds of this episode index in ``result.frames`` (for visuals).
         record_points: Points kept per recorded frame.
         device: Device the observations are moved to; default the policy's parameter device.
@@ -209,7 +211,7 @@ def evaluate(
                     )
                 )  # fmt: skip
                 wave_seconds.append(round(time.monotonic() - t_wave, 4))
-                records += [s.record() for s in wave]
+                records += [s.record(at_end=not stop_on_success) for s in wave]
     finally:
         bar.close()
         pool.close()
@@ -292,7 +294,11 @@ def _run_wave(
             slot.length += 1
             slot.total_reward += reward
             slot.success = slot.success or success
-            ended = terminated or truncated or slot.length >= limit or (stop_on_success and slot.success)
+            slot.success_now = bool(success)
+            # without stop_on_success a termination at a success goes on (ManiSkill terminates solved
+            # episodes; its success_at_end is whether they are still solved at the step limit)
+            stop = terminated and (stop_on_success or not success)
+            ended = stop or truncated or slot.length >= limit or (stop_on_success and slot.success)
         slot.obs = _obs_from_numpy(obs) if isinstance(obs, dict) else obs
         if record_episode == slot.episode:
             frames.append(_frame_points(slot.obs, record_points))

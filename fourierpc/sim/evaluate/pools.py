@@ -392,13 +392,15 @@ class _Slot:
     goal: str = ""
     length: int = 0
     success: bool = False
+    success_now: bool = False
     total_reward: float = 0.0
     error: str | None = None
     done: bool = False
     env_time: float = 0.0
     metrics: dict[str, float] = field(default_factory=dict)
 
-    def record(self) -> EpisodeRecord:
+    def record(self, at_end: bool = True) -> EpisodeRecord:
+        """The episode's record; ``at_end=False`` leaves ``success_at_end`` unset (episodes stopped at success)."""
         return EpisodeRecord(
             episode=self.episode,
             seed=self.seed,
@@ -409,4 +411,5 @@ class _Slot:
             error=self.error,
             total_reward=self.total_reward,
             metrics=dict(self.metrics),
+            success_at_end=(self.success_now and self.error is None) if at_end else None,
         )
