@@ -134,6 +134,10 @@ def test_multi_task_checkpoint_rolls_out_the_task_named(tmp_path, capsys) -> Non
     assert main([*argv, "--env-kwargs", '{"env_id": "RollBall-v1"}']) == 0
     res = read_results(out)
     assert res.episodes[0].task == "RollBall-v1" and res.env_kwargs == {"env_id": "RollBall-v1", "max_episode_steps": 2}
+    # without --out each task gets its own file beside the checkpoint
+    assert main(argv[:-2] + ["--env-kwargs", '{"env_id": "PushCube-v1"}']) == 0
+    default = default_output_path(ckpt, f"{env}-PushCube-v1", 0)
+    assert read_results(default).episodes[0].task == "PushCube-v1"
     _checkpoint(ckpt, eval_envs=specs[:1])
     assert main(argv) == 0  # one task: no need to name it
     assert read_results(out).episodes[0].task == "PushCube-v1"

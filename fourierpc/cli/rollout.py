@@ -36,7 +36,8 @@ def default_output_path(checkpoint: str | os.PathLike[str], env: str, seed: int)
 
     Args:
         checkpoint: Checkpoint path.
-        env: Environment name.
+        env: Environment name (``fourierpc rollout`` appends the task of a multi-task simulator, e.g.
+            ``maniskill-PushCube-v1``).
         seed: Base seed.
 
     Returns:
@@ -197,7 +198,9 @@ def rollout_main(argv: Sequence[str]) -> int:
         return 2
     result.checkpoint = str(Path(args.ckpt).resolve())
     result.method = args.method or method_label(policy.encoder)
-    out = Path(args.out) if args.out else default_output_path(args.ckpt, env["name"], args.seed)
+    task = env.get("env_id") or env.get("env_name")  # a multi-task simulator: one file per task
+    label = f"{env['name']}-{task}" if task else env["name"]
+    out = Path(args.out) if args.out else default_output_path(args.ckpt, label, args.seed)
     write_results(result, out)
     s = result.summary
     print(format_summary_table([result]))

@@ -7,7 +7,9 @@
 # maniskill_quick_noff.yaml is the same with Cartesian point features (the paper's comparison).
 # Sizes and the CPU-budget recipe (no dropout, log-normal noise levels, lr 1e-3 with warm-up) follow
 # precision.yaml; the goal encoder is the packaged offline sentence encoder instead of CLIP. Inputs as the
-# paper's (no proprioception, the target token), as maniskill.yaml.
+# paper's (no proprioception, the target token, the world frame), as maniskill.yaml.
+# Measured (docs/experiments/maniskill.md): demos 12 min on 2 cores; fit 43 min with one thread beside the
+# _noff run (4,000 steps 19.5 min, 200 rollouts 23.5 min); 25.0% over the four tasks (one seed).
 trainer:
   max_epochs: -1
   max_steps: 4000
