@@ -458,7 +458,8 @@ def _model_label(trainer: Trainer) -> str:
     ``fourierpc report`` groups files by checkpoint and takes the training seed from the run folder, so
     the fit-end tables of several runs (``trainer.default_root_dir`` each) can be reported together.
     """
-    return str(Path(trainer.default_root_dir).resolve() / "checkpoints" / f"step={trainer.global_step}")
+    root = getattr(trainer, "default_root_dir", None) or getattr(trainer, "log_dir", None) or "."
+    return str(Path(root).resolve() / "checkpoints" / f"step={trainer.global_step}")
 
 
 def _method_of(pl_module: LightningModule) -> str | None:
