@@ -57,6 +57,10 @@ class ManiSkillEnv:
         goal: Goal text (default: the paper's text for the task).
         device: Device of the returned observations.
         env_kwargs: Extra ``gym.make`` arguments.
+
+    Attributes:
+        empty_frames: Frames whose preprocessed cloud was empty (the arm out of the workspace box); each was
+            given one point, the TCP's position, instead of ending the evaluation.
     """
 
     def __init__(
