@@ -258,6 +258,20 @@ def test_mini_pointnet_is_order_invariant_and_matches_manual():
     torch.testing.assert_close(out[0, 0], ref)
 
 
+def test_mini_pointnet_split_layer_matches_the_concatenation_in_values_and_gradients():
+    torch.manual_seed(0)
+    net = MiniPointNet(6, 16, width=8).double()
+    x = torch.randn(3, 4, 9, 6, dtype=torch.float64, requires_grad=True)
+    fast, ref = net(x), net.reference_forward(x)
+    torch.testing.assert_close(fast, ref)
+    w = torch.randn_like(fast)
+    grads_fast = torch.autograd.grad((fast * w).sum(), [x, *net.parameters()])
+    grads_ref = torch.autograd.grad((ref * w).sum(), [x, *net.parameters()])
+    for a, b in zip(grads_fast, grads_ref, strict=True):
+        torch.testing.assert_close(a, b)
+    assert not torch.equal(grads_fast[0], torch.zeros_like(grads_fast[0]))
+
+
 def test_vector_attention_matches_loop_reference():
     torch.manual_seed(0)
     att = VectorAttention(8, share=2)

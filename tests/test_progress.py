@@ -6,9 +6,11 @@ import io
 import subprocess
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
+from fourierpc.callbacks import RolloutCallback, StageTimes, format_stage_times
 from fourierpc.callbacks.progress import LineProgress, format_duration
 from tests.reliability._helpers import fit_command, fit_config, subprocess_env, write_cache
 
@@ -38,6 +40,39 @@ def test_line_progress_validates_arguments() -> None:
     bar.disable()
     bar.print("b")
     assert stream.getvalue() == "a\n"
+
+
+def test_format_stage_times() -> None:
+    line = format_stage_times({"data": 216, "training": 912, "rollouts": 60, "total": 1188}, steps=2000, episodes=50)
+    assert line == (
+        "stage times: data 3m36s, training 15m12s (2,000 steps, 2.19 steps/s), rollouts 1m00s (50 episodes), "
+        "total 19m48s"
+    )
+    assert (
+        format_stage_times({"training": 0.0, "total": 1.0}, steps=5) == "stage times: training 0s (5 steps), total 1s"
+    )
+
+
+def test_stage_times_splits_the_fit_and_takes_evaluations_out_of_training(monkeypatch, capsys) -> None:  # noqa: ANN001
+    clock = iter([100.0, 130.0, 140.0, 400.0, 520.0, 600.0])  # created, setup, train start, train end, teardown; quiet
+    monkeypatch.setattr("fourierpc.callbacks.stage_times.time.monotonic", lambda: next(clock))
+    rollouts = RolloutCallback(envs=None)
+    stages = StageTimes()
+    trainer = SimpleNamespace(callbacks=[rollouts, stages], global_step=0)
+    stages.setup(trainer, None, "fit")
+    stages.on_train_start(trainer, None)
+    rollouts.elapsed_s, rollouts.episodes_run = 60.0, 20  # an evaluation inside the training loop
+    trainer.global_step = 1000
+    stages.on_train_end(trainer, None)
+    rollouts.elapsed_s, rollouts.episodes_run = 150.0, 40  # and one at fit end
+    stages.teardown(trainer, None, "fit")
+    assert stages.stages == {"data": 30.0, "training": 200.0, "rollouts": 150.0, "total": 420.0}
+    assert capsys.readouterr().out.strip() == (
+        "stage times: data 30s, training 3m20s (1,000 steps, 5.00 steps/s), rollouts 2m30s (40 episodes), total 7m00s"
+    )
+    quiet = StageTimes(verbose=False)
+    quiet.teardown(trainer, None, "fit")  # the training loop never started: nothing to say
+    assert quiet.stages == {} and capsys.readouterr().out == ""
 
 
 @pytest.mark.timeout(300)
@@ -73,6 +108,10 @@ def test_piped_fit_prints_progress_lines_while_training_and_writes_tensorboard(t
     assert "train/loss" in step_line and "steps/s" in step_line and "ETA" in step_line, step_line
     assert any(line.startswith("training: 150 steps") for line in lines), lines
     assert any(line.startswith("training done: step 150") for line in lines), lines
+    stage_line = next((line for line in lines if line.startswith("stage times: ")), None)
+    assert stage_line is not None, "no stage times line at the end:\n" + "\n".join(lines[-10:])
+    assert stage_line.startswith("stage times: data ") and "training " in stage_line, stage_line
+    assert "(150 steps, " in stage_line and "total " in stage_line and "rollouts" not in stage_line, stage_line
     output = "\n".join(lines) + err
     for notice in SILENCED:
         assert notice not in output, f"{notice!r} was printed:\n{output[-4000:]}"

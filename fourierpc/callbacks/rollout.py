@@ -174,6 +174,9 @@ class RolloutCallback(Callback):
         last_results: The [`EvalResult`][fourierpc.sim.results.EvalResult] of each environment of the last
             evaluation.
         last_files: Paths written by the last evaluation (rank 0).
+        elapsed_s: Wall seconds spent in all evaluations so far (read by
+            [`StageTimes`][fourierpc.callbacks.StageTimes]).
+        episodes_run: Episodes evaluated so far, over all evaluations and environments.
     """
 
     def __init__(
@@ -229,6 +232,8 @@ class RolloutCallback(Callback):
         self.last_results: list[EvalResult] = []
         self.last_files: list[Path] = []
         self._last_step: int | None = None
+        self.elapsed_s = 0.0
+        self.episodes_run = 0
 
     def _set_envs(self, envs: Sequence[str | Mapping[str, Any]]) -> None:
         self.envs = [dict(e) if isinstance(e, Mapping) else e for e in envs]
@@ -402,6 +407,8 @@ class RolloutCallback(Callback):
         finally:
             pl_module.train(was_training)
         metrics = self._metrics(results)
+        self.elapsed_s += time.monotonic() - t0
+        self.episodes_run += sum(len(r.episodes) for r in results)
         self.last_results = results
         self._last_step = trainer.global_step
         self.history.append(

@@ -6,8 +6,10 @@
   terminal ([`LineProgress`][fourierpc.callbacks.LineProgress]);
 * [`quiet_notices`][fourierpc.cli.trainer_setup.quiet_notices]: silences Lightning's and torch's notices that
   say nothing to a user of the CLI;
+* [`stage_times`][fourierpc.cli.trainer_setup.stage_times]: the line of stage times at the end of a fit
+  ([`StageTimes`][fourierpc.callbacks.StageTimes]);
 
-all three applied by [`TrainerSetup`][fourierpc.cli.trainer_setup.TrainerSetup], a base of the CLI class.
+all four applied by [`TrainerSetup`][fourierpc.cli.trainer_setup.TrainerSetup], a base of the CLI class.
 """
 
 from __future__ import annotations
@@ -18,11 +20,11 @@ import sys
 import warnings
 from typing import Any
 
-__all__ = ["TrainerSetup", "default_loggers", "line_progress", "quiet_notices"]
+__all__ = ["TrainerSetup", "default_loggers", "line_progress", "quiet_notices", "stage_times"]
 
 
 class TrainerSetup:
-    """Mixin of fourierpc's LightningCLI: quiet notices, ``logger: true`` -> CSV + TensorBoard, progress lines.
+    """Mixin of fourierpc's LightningCLI: quiet notices, CSV + TensorBoard loggers, progress lines, stage times.
 
     Placed before ``LightningCLI`` among the bases; everything else is LightningCLI's.
     """
@@ -36,7 +38,8 @@ class TrainerSetup:
         config = dict(config)
         if config.get("logger") is None or config.get("logger") is True:
             config["logger"] = default_loggers(config.get("default_root_dir"))
-        return super()._instantiate_trainer(config, [*callbacks, *line_progress(config, callbacks)])  # type: ignore[misc]
+        extra = [*line_progress(config, callbacks), *stage_times(config, callbacks)]
+        return super()._instantiate_trainer(config, [*callbacks, *extra])  # type: ignore[misc]
 
 
 def default_loggers(root: str | None) -> list:
@@ -62,6 +65,25 @@ def default_loggers(root: str | None) -> list:
         return [CSVLogger(save_dir=save_dir)]
     tensorboard = TensorBoardLogger(save_dir=save_dir, version=SLURMEnvironment.job_id())
     return [CSVLogger(save_dir=save_dir, name=tensorboard.name, version=tensorboard.version), tensorboard]
+
+
+def stage_times(config: dict, callbacks: list) -> list:
+    """The stage clock the CLI adds: ``[StageTimes()]`` unless one is configured already.
+
+    Args:
+        config: The trainer's keyword arguments (``callbacks``).
+        callbacks: The other callbacks the CLI passes to the trainer.
+
+    Returns:
+        ``[StageTimes()]``, or ``[]`` when the config lists a [`StageTimes`][fourierpc.callbacks.StageTimes].
+    """
+    from fourierpc.callbacks.stage_times import StageTimes
+
+    configured = config.get("callbacks") or []
+    configured = configured if isinstance(configured, list) else [configured]
+    if any(isinstance(cb, StageTimes) for cb in [*configured, *callbacks]):
+        return []
+    return [StageTimes()]
 
 
 def line_progress(config: dict, callbacks: list) -> list:

@@ -13,6 +13,7 @@ differ in what follows (the paper's appendix, "Architectures"):
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fourierpc.encoders.common import EncoderInfo, default_point_features, fps_from_centroid, gather, point_input
@@ -62,7 +63,31 @@ class MiniPointNet(nn.Module):
         )
 
     def forward(self, x: Tensor) -> Tensor:
-        """Embed patches ``[..., K, in_dim] -> [..., out_dim]`` (invariant to the order of the K points)."""
+        """Embed patches ``[..., K, in_dim] -> [..., out_dim]`` (invariant to the order of the K points).
+
+        The same function as [`reference_forward`][fourierpc.encoders.point_patch.MiniPointNet.reference_forward]
+        (Point-MAE's concatenation), computed without building the concatenation: the second MLP's first
+        layer ``W [g; f] + b`` is split into ``W_f f`` per point plus ``W_g g + b`` once per patch, since the
+        pooled feature ``g`` is the same for all ``K`` points of a patch. That halves the layer's
+        multiply-adds and drops the ``[..., K, 4w]`` copy (forward and backward); the parameters are the same
+        ones, so checkpoints load either way.
+        """
+        f = self.first(x)
+        g = f.amax(dim=-2, keepdim=True)
+        lin = self.second[0]
+        half = f.shape[-1]
+        h = F.linear(f, lin.weight[:, half:]) + F.linear(g, lin.weight[:, :half], lin.bias)
+        for layer in self.second[1:]:
+            h = layer(h)
+        return h.amax(dim=-2)
+
+    def reference_forward(self, x: Tensor) -> Tensor:
+        """Point-MAE's formulation of [`forward`][fourierpc.encoders.point_patch.MiniPointNet.forward].
+
+        Concatenates the max-pooled feature to every point's before the second MLP. Equal to ``forward`` up
+        to float rounding (the tests check values and gradients); kept as the reference the tests and the
+        step benchmark (``benchmarks/step_speed.py``) compare against.
+        """
         f = self.first(x)
         g = f.amax(dim=-2, keepdim=True).expand_as(f)
         return self.second(torch.cat([g, f], dim=-1)).amax(dim=-2)

@@ -1,0 +1,159 @@
+"""The training step of a shipped config before and after the step speed-ups, side by side in one run.
+
+Usage:
+    python benchmarks/step_speed.py [--config precision.yaml] [--repeats 30] [--threads 2]
+        [--set KEY=VALUE ...] [--json FILE]
+
+Builds the config through the real CLI (``fourierpc fit --config ...`` with ``run=False``, ``num_workers 0``),
+takes a few batches from its datamodule and times the whole optimiser step Lightning runs (forward and loss,
+backward, gradient clipping, AdamW, the EMA update) for two copies of the policy with the same weights,
+interleaved A B A B (``_timing.round_robin``) on the same batches, so load on a shared machine hits both
+alike:
+
+* ``before``: ``MiniPointNet`` as Point-MAE writes it (``reference_forward``: the pooled feature
+  concatenated to every point's, then the second MLP);
+* ``after``: the shipped ``forward`` (the second MLP's first layer split into a per-point and a per-patch
+  part, no concatenation).
+
+Prints the median step of each (ms, steps/s), the ratio, process CPU medians, and the largest difference of
+the two losses and gradients on the same batch (the two compute the same function; float rounding only).
+``--set`` overrides go to the CLI, e.g. ``--set data.init_args.num_demos=16`` to time the step without
+generating the config's whole demonstration set (the step does not depend on how many demos there are).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import round_robin  # noqa: E402
+
+
+def _use_reference_pointnet(module: torch.nn.Module) -> int:
+    """Route every ``MiniPointNet`` of ``module`` through ``reference_forward``; returns how many."""
+    from fourierpc.encoders.point_patch import MiniPointNet
+
+    n = 0
+    for sub in module.modules():
+        if isinstance(sub, MiniPointNet):
+            sub.forward = sub.reference_forward  # type: ignore[method-assign]
+            n += 1
+    return n
+
+
+def main() -> int:
+    """Run the benchmark; returns the process exit code."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--config", default="precision.yaml")
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--batches", type=int, default=4, help="distinct batches cycled through")
+    parser.add_argument("--set", action="append", default=[], help="CLI override KEY=VALUE (repeatable)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    from fourierpc.cli.main import FourierCLI, resolve_config
+
+    cli_args = ["--config", resolve_config(args.config), "--trainer.logger=false", "--trainer.callbacks=null"]
+    cli_args += ["--data.init_args.num_workers=0", *(f"--{s}" for s in args.set)]
+    cli = FourierCLI(cli_args, run=False)
+    dm, module = cli.datamodule, cli.model
+    dm.prepare_data()
+    dm.setup("fit")
+    module.model.set_normalization(dm.normalization_stats())
+    module.ema_model.load_state_dict(module.model.state_dict())
+    clip = cli.trainer.gradient_clip_val
+    loader = iter(dm.train_dataloader())
+    batches = [next(loader) for _ in range(args.batches)]
+
+    variants: dict[str, Any] = {"before": copy.deepcopy(module), "after": module}
+    if _use_reference_pointnet(variants["before"]) == 0:
+        print(f"{args.config}: the encoder has no MiniPointNet; nothing to compare")
+        return 1
+
+    # the same function: loss and gradients of both copies on one batch
+    grads: dict[str, list[torch.Tensor]] = {}
+    losses: dict[str, float] = {}
+    for name, mod in variants.items():
+        torch.manual_seed(0)
+        obs, actions, goal = mod._unpack(batches[0])
+        loss = mod.model.loss(obs, actions, goal)
+        mod.zero_grad(set_to_none=True)
+        loss.backward()
+        losses[name] = float(loss.detach())
+        grads[name] = [p.grad.detach().clone() for p in mod.parameters() if p.grad is not None]
+        mod.zero_grad(set_to_none=True)
+    grad_diff = max(float((a - b).abs().max()) for a, b in zip(grads["before"], grads["after"], strict=True))
+    grad_scale = max(float(a.abs().max()) for a in grads["before"])
+
+    counters = {name: 0 for name in variants}
+
+    def make_step(name: str) -> Any:
+        mod = variants[name]
+        opt_cfg = mod.configure_optimizers()
+        opt = opt_cfg["optimizer"] if isinstance(opt_cfg, dict) else opt_cfg
+
+        def step() -> None:
+            batch = batches[counters[name] % len(batches)]
+            counters[name] += 1
+            obs, actions, goal = mod._unpack(batch)
+            loss = mod.model.loss(obs, actions, goal)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if clip:
+                torch.nn.utils.clip_grad_norm_(mod.parameters(), clip)
+            opt.step()
+            mod.update_ema()
+
+        return step
+
+    for mod in variants.values():
+        mod.train()
+    timings = round_robin({n: make_step(n) for n in variants}, args.repeats, warmup=args.warmup, cpu=True)
+    wall, cpu = timings.medians(), timings.cpu_medians()
+    ratio = wall["before"] / wall["after"]
+    print(
+        f"config {args.config} {' '.join(args.set)}: batch {dm.batch_size}, torch threads {torch.get_num_threads()}, "
+        f"{args.repeats} interleaved steps each"
+    )
+    for name in variants:
+        print(
+            f"  {name:7s} median step {1000 * wall[name]:7.1f} ms = {1 / wall[name]:5.2f} steps/s "
+            f"(process CPU {1000 * cpu[name]:7.1f} ms)"
+        )
+    print(f"  speed-up before/after: {ratio:.3f}x wall, {cpu['before'] / cpu['after']:.3f}x CPU")
+    print(
+        f"  same function: loss {losses['before']:.6f} vs {losses['after']:.6f}; "
+        f"largest gradient difference {grad_diff:.2e} (largest gradient {grad_scale:.2e})"
+    )
+    if args.json:
+        args.json.write_text(
+            json.dumps(
+                {
+                    "config": args.config,
+                    "set": args.set,
+                    "threads": torch.get_num_threads(),
+                    "wall_median_s": wall,
+                    "cpu_median_s": cpu,
+                    "speedup_wall": ratio,
+                    "loss": losses,
+                    "max_grad_difference": grad_diff,
+                },
+                indent=2,
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
