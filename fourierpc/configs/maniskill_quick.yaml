@@ -8,8 +8,9 @@
 # Sizes and the CPU-budget recipe (no dropout, log-normal noise levels, lr 1e-3 with warm-up) follow
 # precision.yaml; the goal encoder is the packaged offline sentence encoder instead of CLIP. Inputs as the
 # paper's (no proprioception, the target token, the world frame), as maniskill.yaml.
-# Measured (docs/experiments/maniskill.md): demos 12 min on 2 cores; fit 43 min with one thread beside the
-# _noff run (4,000 steps 19.5 min, 200 rollouts 23.5 min); 25.0% over the four tasks (one seed).
+# Measured (docs/experiments/maniskill.md): demos 12 min on 2 cores; fit 43-53 min with one thread beside the
+# _noff run (4,000 steps 19.5-27 min, 200 rollouts 23.5-27 min); 31.5% over the four tasks (bootstrap IQM
+# over three training seeds; Cartesian 27.0%).
 trainer:
   max_epochs: -1
   max_steps: 4000

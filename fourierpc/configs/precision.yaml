@@ -77,7 +77,7 @@ data:
     history: 1
     batch_size: 64           # learns in 2,000 steps what batch 32 learns in about 6,000 (run AD in learning.md)
     env_overrides:
-      pixel_jitter: 0.5      # sub-pixel dithering of the cameras' grid every frame: 41/50 against 32/50 (runs AJ, AD)
+      pixel_jitter: 0.5      # sub-pixel dithering of the cameras' grid every frame: 41/50 against 32/50 at 3,000 steps (runs AJ, AD)
     num_workers: 2
     train_transform:
       class_path: VariableJitter
