@@ -2,7 +2,7 @@
 
 Usage:
     python benchmarks/step_speed.py [--config precision.yaml] [--repeats 30] [--threads 2]
-        [--set KEY=VALUE ...] [--json FILE]
+        [--compare pointnet|bf16] [--set KEY=VALUE ...] [--json FILE]
 
 Builds the config through the real CLI (``fourierpc fit --config ...`` with ``run=False``, ``num_workers 0``),
 takes a few batches from its datamodule and times the whole optimiser step Lightning runs (forward and loss,
@@ -15,8 +15,13 @@ alike:
 * ``after``: the shipped ``forward`` (the second MLP's first layer split into a per-point and a per-patch
   part, no concatenation).
 
+``--compare bf16`` times instead the shipped step in float32 (``before``) against the same step with the
+forward pass and loss under ``torch.autocast(dtype=torch.bfloat16)`` (``after``; backward and AdamW as
+Lightning's ``bf16-mixed`` precision runs them), a lever that changes what the step computes.
+
 Prints the median step of each (ms, steps/s), the ratio, process CPU medians, and the largest difference of
-the two losses and gradients on the same batch (the two compute the same function; float rounding only).
+the two losses and gradients on the same batch (for ``pointnet`` the two compute the same function, so float
+rounding only).
 ``--set`` overrides go to the CLI, e.g. ``--set data.init_args.num_demos=16`` to time the step without
 generating the config's whole demonstration set (the step does not depend on how many demos there are).
 """
@@ -48,6 +53,12 @@ def _use_reference_pointnet(module: torch.nn.Module) -> int:
     return n
 
 
+_LABELS = {
+    "pointnet": "Point-MAE's concatenating MiniPointNet / the shipped split one",
+    "bf16": "float32 / bfloat16 autocast of the forward pass and loss",
+}
+
+
 def main() -> int:
     """Run the benchmark; returns the process exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -58,6 +69,13 @@ def main() -> int:
     parser.add_argument("--batches", type=int, default=4, help="distinct batches cycled through")
     parser.add_argument("--set", action="append", default=[], help="CLI override KEY=VALUE (repeatable)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
+    parser.add_argument(
+        "--compare",
+        choices=("pointnet", "bf16"),
+        default="pointnet",
+        help="pointnet: Point-MAE's concatenating MiniPointNet (before) against the shipped split one (after); "
+        "bf16: float32 (before) against bfloat16 autocast of the forward pass (after)",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -77,17 +95,27 @@ def main() -> int:
     batches = [next(loader) for _ in range(args.batches)]
 
     variants: dict[str, Any] = {"before": copy.deepcopy(module), "after": module}
-    if _use_reference_pointnet(variants["before"]) == 0:
+    if args.compare == "pointnet" and _use_reference_pointnet(variants["before"]) == 0:
         print(f"{args.config}: the encoder has no MiniPointNet; nothing to compare")
         return 1
+    device_type = next(module.parameters()).device.type
+    autocast = {
+        "before": {"enabled": False},
+        "after": {"enabled": args.compare == "bf16", "dtype": torch.bfloat16},
+    }
+
+    def loss_of(name: str, batch: Any) -> torch.Tensor:
+        mod = variants[name]
+        obs, actions, goal = mod._unpack(batch)
+        with torch.autocast(device_type, **autocast[name]):
+            return mod.model.loss(obs, actions, goal).float()
 
     # the same function: loss and gradients of both copies on one batch
     grads: dict[str, list[torch.Tensor]] = {}
     losses: dict[str, float] = {}
     for name, mod in variants.items():
         torch.manual_seed(0)
-        obs, actions, goal = mod._unpack(batches[0])
-        loss = mod.model.loss(obs, actions, goal)
+        loss = loss_of(name, batches[0])
         mod.zero_grad(set_to_none=True)
         loss.backward()
         losses[name] = float(loss.detach())
@@ -106,8 +134,7 @@ def main() -> int:
         def step() -> None:
             batch = batches[counters[name] % len(batches)]
             counters[name] += 1
-            obs, actions, goal = mod._unpack(batch)
-            loss = mod.model.loss(obs, actions, goal)
+            loss = loss_of(name, batch)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if clip:
@@ -124,7 +151,7 @@ def main() -> int:
     ratio = wall["before"] / wall["after"]
     print(
         f"config {args.config} {' '.join(args.set)}: batch {dm.batch_size}, torch threads {torch.get_num_threads()}, "
-        f"{args.repeats} interleaved steps each"
+        f"{args.repeats} interleaved steps each; before/after = {_LABELS[args.compare]}"
     )
     for name in variants:
         print(
@@ -133,7 +160,7 @@ def main() -> int:
         )
     print(f"  speed-up before/after: {ratio:.3f}x wall, {cpu['before'] / cpu['after']:.3f}x CPU")
     print(
-        f"  same function: loss {losses['before']:.6f} vs {losses['after']:.6f}; "
+        f"  on one batch: loss {losses['before']:.6f} vs {losses['after']:.6f}; "
         f"largest gradient difference {grad_diff:.2e} (largest gradient {grad_scale:.2e})"
     )
     if args.json:
@@ -141,6 +168,7 @@ def main() -> int:
             json.dumps(
                 {
                     "config": args.config,
+                    "compare": args.compare,
                     "set": args.set,
                     "threads": torch.get_num_threads(),
                     "wall_median_s": wall,
