@@ -50,7 +50,16 @@ def test_precision_configs_train_one_batch(config, tmp_path_factory, monkeypatch
     assert (cache).exists()
 
 
-@pytest.mark.parametrize("config", ["maniskill.yaml", "maniskill_quick.yaml", "maniskill_quick_noff.yaml"])
+@pytest.mark.parametrize(
+    "config",
+    [
+        "maniskill.yaml",
+        "maniskill_quick.yaml",
+        "maniskill_quick_noff.yaml",
+        "maniskill_laptop.yaml",
+        "maniskill_laptop_noff.yaml",
+    ],
+)
 def test_maniskill_configs_train_one_batch(config, tmp_path, monkeypatch):
     from test_data_maniskill import write_task_replays
 
@@ -102,6 +111,8 @@ def test_every_shipped_run_config_is_covered():
         "maniskill.yaml",
         "maniskill_quick.yaml",
         "maniskill_quick_noff.yaml",
+        "maniskill_laptop.yaml",
+        "maniskill_laptop_noff.yaml",
         "robocasa.yaml",
         "robocasa_8.yaml",
         "real.yaml",

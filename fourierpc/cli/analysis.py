@@ -153,6 +153,10 @@ def spectrum_main(argv: list[str]) -> int:
 def report_main(argv: list[str]) -> int:
     """``fourierpc report RESULTS...``: paper-style table (Markdown + HTML) and bar chart from rollout JSON.
 
+    ``--curve`` writes a learning curve instead (success and final distance against the checkpoints'
+    optimiser step, [`build_curve`][fourierpc.analysis.curve.build_curve]); ``--as METHOD PATH`` reports the
+    files in ``PATH`` as method ``METHOD`` (e.g. two data settings of one model).
+
     Args:
         argv: Arguments after the verb.
 
@@ -165,7 +169,22 @@ def report_main(argv: list[str]) -> int:
         prog="fourierpc report",
         description="Bootstrap IQM table and grouped bar chart from `fourierpc rollout` JSON files.",
     )
-    p.add_argument("results", nargs="+", help="rollout JSON files or folders holding them")
+    p.add_argument("results", nargs="*", help="rollout JSON files or folders holding them")
+    p.add_argument(
+        "--as",
+        nargs=2,
+        action="append",
+        default=[],
+        dest="named",
+        metavar=("METHOD", "PATH"),
+        help="the rollout files in PATH (a file or folder) as method METHOD, whatever their own 'method' "
+        "(e.g. two data settings of one model); may be repeated",
+    )
+    p.add_argument(
+        "--curve",
+        action="store_true",
+        help="a learning curve: group the files by their checkpoint's optimiser step (NAME.md, NAME.html, NAME.json)",
+    )
     p.add_argument("--out", default="report", help="output folder (default ./report)")
     p.add_argument("--name", default="report", help="file stem")
     p.add_argument("--n-boot", type=int, default=50_000, help="simulated experiments (default 50,000)")
@@ -182,17 +201,48 @@ def report_main(argv: list[str]) -> int:
         if not sep or not ff or not base:
             p.error(f"--pair expects FF=BASE, got {item!r}")
         pairs[ff] = base
-    files = find_rollout_files(args.results)
-    if not files:
-        print(f"fourierpc report: error: no rollout JSON files in {args.results}", file=sys.stderr)
+    if not args.results and not args.named:
+        p.error("give rollout JSON files or folders, or --as METHOD PATH")
+    try:
+        files = find_rollout_files(args.results)
+        renamed: dict[Path, str] = {}
+        for method, path in args.named:
+            for f in find_rollout_files([path]):
+                if f in renamed and renamed[f] != method:
+                    raise ValueError(f"{f}: named both {renamed[f]!r} and {method!r} by --as")
+                renamed[f] = method
+    except FileNotFoundError as err:
+        print(f"fourierpc report: error: {err}", file=sys.stderr)
         return 2
+    files = sorted(set(files) | set(renamed))
+    if not files:
+        print(
+            f"fourierpc report: error: no rollout JSON files in {args.results + [p for _, p in args.named]}",
+            file=sys.stderr,
+        )
+        return 2
+    plotlyjs = "cdn" if args.plotlyjs == "cdn" else True
     try:
         docs = [load_rollout(f) for f in files]
-        report = build_report(docs, n_boot=args.n_boot, seed=args.seed, pairs=pairs, errors=args.errors)
+        for doc, f in zip(docs, files, strict=True):
+            if f in renamed:
+                doc["method"] = renamed[f]
+        order = {m: i for i, m in enumerate(dict.fromkeys(m for m, _ in args.named))}
+        docs.sort(key=lambda d: order.get(d["method"], len(order)))  # methods in the order --as names them
+        if args.curve:
+            from fourierpc.analysis.curve import build_curve, write_curve
+
+            curve = build_curve(docs, n_boot=args.n_boot, seed=args.seed, pairs=pairs, errors=args.errors)
+        else:
+            report = build_report(docs, n_boot=args.n_boot, seed=args.seed, pairs=pairs, errors=args.errors)
     except ValueError as err:
         print(f"fourierpc report: error: {err}", file=sys.stderr)
         return 2
-    paths = write_report(report, args.out, name=args.name, include_plotlyjs="cdn" if args.plotlyjs == "cdn" else True)
-    print(report.to_markdown())
+    if args.curve:
+        paths = write_curve(curve, args.out, name=args.name, include_plotlyjs=plotlyjs)
+        print(curve.to_markdown())
+    else:
+        paths = write_report(report, args.out, name=args.name, include_plotlyjs=plotlyjs)
+        print(report.to_markdown())
     print(f"{len(files)} files; wrote " + ", ".join(str(v) for v in paths.values()))
     return 0

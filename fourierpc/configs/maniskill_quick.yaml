@@ -11,7 +11,8 @@
 # Measured (docs/experiments/maniskill.md): demos 12 min on 2 cores; fit 43-53 min with one thread beside the
 # _noff run (4,000 steps 19.5-27 min, 200 rollouts 23.5-27 min); 31.5% over the four tasks (bootstrap IQM
 # over three training seeds; Cartesian 27.0%).
-# With --data.init_args.num_demos=150 (one seed): 34.0% against 28.5%, still rising at 4,000 steps.
+# With --data.init_args.num_demos=150 (one seed): 34.0% against 28.5%, still rising at 4,000 steps; FF goes
+# on to 42.5% at 8,000 steps while Cartesian stays at 29.0%: maniskill_laptop.yaml ships that budget.
 trainer:
   max_epochs: -1
   max_steps: 4000
