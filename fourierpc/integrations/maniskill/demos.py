@@ -287,8 +287,17 @@ def make_maniskill_demos_many(
         return prefix(env_id)[0] >= num
 
     submitted = {e: set(done[e]) for e in env_ids}
-    bar = tqdm(total=num * len(env_ids), desc="maniskill demos", unit="demo", disable=not progress)
-    bar.update(sum(min(num, prefix(e)[0]) for e in env_ids))
+    # Shards finish in bursts of up to shard_size demos after minutes of nothing: tqdm's moving-average
+    # rate then reads "120 demo/s, 4 s left" after the first shard. smoothing=0 gives the run's average
+    # rate, and initial= keeps resumed demos out of it.
+    bar = tqdm(
+        total=num * len(env_ids),
+        initial=sum(min(num, prefix(e)[0]) for e in env_ids),
+        desc="maniskill demos",
+        unit="demo",
+        smoothing=0,
+        disable=not progress,
+    )
     ctx = mp.get_context("spawn")
     running: dict[cf.Future, tuple[str, int]] = {}
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
