@@ -112,3 +112,7 @@ def test_report_curve_errors_name_the_file(tmp_path: Path, capsys: pytest.Captur
     assert "missing" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["report", "--curve"])
+    twice = ["report", "--out", str(tmp_path / "o"), "--as", "M", str(bad), "--as", "N", str(tmp_path / "r")]
+    assert main(twice) == 2  # one file, two names: an error naming it, not a traceback
+    err = capsys.readouterr().err
+    assert "x.json" in err and "'M'" in err and "'N'" in err

@@ -211,7 +211,7 @@ def report_main(argv: list[str]) -> int:
                 if f in renamed and renamed[f] != method:
                     raise ValueError(f"{f}: named both {renamed[f]!r} and {method!r} by --as")
                 renamed[f] = method
-    except FileNotFoundError as err:
+    except (FileNotFoundError, ValueError) as err:
         print(f"fourierpc report: error: {err}", file=sys.stderr)
         return 2
     files = sorted(set(files) | set(renamed))
