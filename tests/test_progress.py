@@ -132,3 +132,34 @@ def test_progress_bar_writes_whole_lines_to_a_pipe() -> None:
     lines = stream.getvalue().splitlines()
     assert "\r" not in stream.getvalue() and len(lines) == len(set(lines)) >= 2, lines
     assert lines[0].startswith("demos:   0%") and "3/3" in lines[-1], lines
+
+
+def test_cli_quiet_notices_reach_worker_processes(monkeypatch) -> None:  # noqa: ANN001
+    """The CLI sets the variable its spawned workers read; a worker that inherits it drops ManiSkill's notices."""
+    import logging
+    import os
+    import sys
+
+    from fourierpc._notices import QUIET_ENV
+    from fourierpc.cli.trainer_setup import quiet_notices
+
+    monkeypatch.delenv(QUIET_ENV, raising=False)
+    quiet_notices()
+    assert os.environ[QUIET_ENV] == "1"
+    log = logging.getLogger("mani_skill ")
+
+    def record(msg: str) -> logging.LogRecord:
+        return log.makeRecord(log.name, logging.WARNING, __file__, 0, msg, None, None)
+
+    assert not log.filter(record("mani_skill is not installed with git."))
+    assert log.filter(record("No initial pose set for actor builder of my_marker, setting to default pose"))
+    # a fresh process (as a spawn worker is) keeps the notices unless it inherits the variable
+    code = (
+        "import logging; from fourierpc._notices import inherit_quiet_notices; inherit_quiet_notices(); "
+        "log = logging.getLogger('mani_skill '); "
+        "r = log.makeRecord(log.name, 30, 'x', 0, 'No initial pose set for actor builder of goal_region', None, None); "
+        "print(bool(log.filter(r)))"
+    )
+    for env, kept in ((dict(os.environ), "False"), ({k: v for k, v in os.environ.items() if k != QUIET_ENV}, "True")):
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        assert out.stdout.strip() == kept

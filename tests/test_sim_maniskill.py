@@ -108,13 +108,24 @@ def _trajectories(path) -> list[np.ndarray]:  # noqa: ANN001
         return [np.asarray(f[f"traj_{i}/actions"]) for i in range(len(f))]
 
 
-def test_demos_on_two_workers_are_the_one_workers_and_resume(tmp_path) -> None:
-    """The same seeds, episodes and replayed actions whatever the number of workers; done shards are kept."""
+def test_demos_on_two_workers_are_the_one_workers_and_resume(tmp_path, capfd, monkeypatch) -> None:
+    """The same seeds, episodes and replayed actions whatever the number of workers; done shards are kept.
+
+    Also: ManiSkill's goal-marker notice, printed by every worker of a library call, is gone from the workers
+    of a process that set the CLI's quiet-notices variable.
+    """
+    from fourierpc._notices import QUIET_ENV
     from fourierpc.integrations.maniskill import make_maniskill_demos_many
 
+    notice = "No initial pose set for actor builder of goal_region"
     kw = dict(num=3, shard_size=2, progress=False)
+    monkeypatch.delenv(QUIET_ENV, raising=False)
+    capfd.readouterr()
     one = make_maniskill_demos_many(["PushCube-v1"], out_dir=tmp_path / "one", workers=1, **kw)["PushCube-v1"]
+    assert notice in capfd.readouterr().err  # the library alone keeps ManiSkill's notices
+    monkeypatch.setenv(QUIET_ENV, "1")  # what the CLI's quiet_notices sets
     two = make_maniskill_demos_many(["PushCube-v1"], out_dir=tmp_path / "two", workers=2, **kw)["PushCube-v1"]
+    assert notice not in capfd.readouterr().err
     seeds = [
         [e["episode_seed"] for e in json.loads(Path(r["replayed"]).with_suffix(".json").read_text())["episodes"]]
         for r in (one, two)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fourierpc._names import COMPONENT_MODULES, import_components
+from fourierpc.cli.trainer_setup import quiet_notices
 
 __all__ = [
     "COMMANDS",
@@ -507,6 +508,7 @@ def main(argv: Sequence[str] | None = None) -> int | None:
         return 0
     verb = args[0]
     debug = os.environ.get("FOURIERPC_DEBUG", "") not in ("", "0")
+    quiet_notices()  # here and in the verbs' worker processes
     if verb in COMMANDS:
         try:
             code = COMMANDS[verb].load()(args[1:])

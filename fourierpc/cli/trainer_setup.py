@@ -20,6 +20,8 @@ import sys
 import warnings
 from typing import Any
 
+from fourierpc._notices import QUIET_ENV, quiet_sim_notices
+
 __all__ = ["TrainerSetup", "default_loggers", "line_progress", "quiet_notices", "stage_times"]
 
 
@@ -123,8 +125,13 @@ def quiet_notices() -> None:
 
     Lightning's "tensorboardX has been removed" notice and its litlogger and litmodels tips, torch's deprecation of
     ``isinstance(treespec, LeafSpec)`` (Lightning's own call) and "The number of training batches ... is smaller
-    than the logging interval" (a short epoch logs at its end all the same). Called when the CLI is built.
+    than the logging interval" (a short epoch logs at its end all the same). Also the simulators' notices of
+    [`fourierpc._notices`][fourierpc._notices], here and in every worker process started after this call (it
+    sets [`QUIET_ENV`][fourierpc._notices.QUIET_ENV], which they inherit). Called by ``fourierpc``'s
+    ``main`` before any verb runs and when the LightningCLI is built.
     """
+    os.environ[QUIET_ENV] = "1"
+    quiet_sim_notices()
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
         log = logging.getLogger(name)
         if not any(isinstance(f, _DropNotices) for f in log.filters):

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from fourierpc._io import atomic_path, atomic_write_text
+from fourierpc._notices import inherit_quiet_notices
 from fourierpc.integrations.maniskill.frames import MOTION_PLANNING_TASKS
 
 __all__ = ["SHARD_SIZE", "demo_path", "make_maniskill_demos", "make_maniskill_demos_many", "record_seeds"]
@@ -159,6 +160,7 @@ def _replay(source: Path, control_mode: str) -> Path:
 
 def _run_shard(env_id: str, index: int, seeds: list[int], folder: str, control_mode: str, max_steps: int) -> dict:
     """One shard in a worker process: record, replay, mark done (a half-done shard is redone whole)."""
+    inherit_quiet_notices()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     root = Path(folder)
     stem = f"shard_{index:04d}"

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fourierpc._notices import inherit_quiet_notices
 from fourierpc.sim.evaluate.envs import (
     EnvBuildError,
     _close_quietly,
@@ -171,6 +172,7 @@ class _BatchedPool:
 
 def _worker_main(conn: Connection, factory: Callable[[], Any], num_envs: int) -> None:
     """Worker process: build ``num_envs`` envs, then execute command batches until told to close."""
+    inherit_quiet_notices()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
     envs: list[Any] = []
