@@ -8,7 +8,8 @@
 # (docs/experiments/maniskill.md, "The learning curve at 150 demonstrations per task"), so this config
 # reports on episodes 3000-3049, which chose nothing.
 # Measured from a fresh clone (2026-12-22, 2-core CPU, beside the _noff fit): 1 h 42 min from nothing,
-# 35.5% [30.0, 41.0] against 30.5% [25.5, 35.5] with Cartesian point features (one training seed).
+# 35.5% [30.0, 41.0] against 30.5% [25.5, 35.5] with Cartesian point features (training seed 0). Over
+# training seeds 0-2: 37.5% [34.0, 41.0] against 28.5% [25.3, 31.7] (bootstrap IQM, episodes 3000-3049).
 trainer:
   max_steps: 8000
   default_root_dir: runs/maniskill_laptop
