@@ -111,13 +111,13 @@ def _trajectories(path) -> list[np.ndarray]:  # noqa: ANN001
 def test_demos_on_two_workers_are_the_one_workers_and_resume(tmp_path, capfd, monkeypatch) -> None:
     """The same seeds, episodes and replayed actions whatever the number of workers; done shards are kept.
 
-    Also: ManiSkill's goal-marker notice, printed by every worker of a library call, is gone from the workers
-    of a process that set the CLI's quiet-notices variable.
+    Also: ManiSkill's "not installed with git" notice, printed by every worker of a library call, is gone from
+    the workers of a process that set the CLI's quiet-notices variable.
     """
     from fourierpc._notices import QUIET_ENV
     from fourierpc.integrations.maniskill import make_maniskill_demos_many
 
-    notice = "No initial pose set for actor builder of goal_region"
+    notice = "mani_skill is not installed with git"
     kw = dict(num=3, shard_size=2, progress=False)
     monkeypatch.delenv(QUIET_ENV, raising=False)
     capfd.readouterr()

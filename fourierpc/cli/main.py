@@ -493,9 +493,8 @@ def main(argv: Sequence[str] | None = None) -> int | None:
         argv: Arguments after the program name; ``sys.argv[1:]`` by default.
 
     Returns:
-        The verb's exit code (``None`` for the LightningCLI verbs). Unusable data or files (a corrupt
-        cache, a frame without points, a file that is no checkpoint) end with one ``error:`` line and
-        exit code 1; set ``FOURIERPC_DEBUG=1`` for the traceback.
+        The verb's exit code (``None`` for the LightningCLI verbs). Unusable data or files (a corrupt cache, an
+        empty frame, a file that is no checkpoint) end with one ``error:`` line, exit 1 (traceback: FOURIERPC_DEBUG=1).
     """
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
