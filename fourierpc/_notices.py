@@ -22,7 +22,7 @@ QUIET_ENV = "FOURIERPC_QUIET_NOTICES"
 
 _DROPPED: dict[str, tuple[str, ...]] = {
     # ManiSkill's logger (its name has a trailing space): RecordEpisode's commit lookup of a pip install, and
-    # the goal marker of its own tabletop tasks, which is built without a pose on every env build.
+    # the goal marker that some of its tabletop tasks build without a pose (printed on each env build of those).
     "mani_skill ": ("mani_skill is not installed with git", "No initial pose set for actor builder of goal_region"),
 }
 
