@@ -2,7 +2,7 @@
 
 Usage:
     python benchmarks/step_speed.py [--config precision.yaml] [--repeats 30] [--threads 2]
-        [--compare pointnet|bf16] [--set KEY=VALUE ...] [--json FILE]
+        [--compare pointnet|denoiser|old|bf16] [--set KEY=VALUE ...] [--json FILE]
 
 Builds the config through the real CLI (``fourierpc fit --config ...`` with ``run=False``, ``num_workers 0``),
 takes a few batches from its datamodule and times the whole optimiser step Lightning runs (forward and loss,
@@ -15,13 +15,17 @@ alike:
 * ``after``: the shipped ``forward`` (the second MLP's first layer split into a per-point and a per-patch
   part, no concatenation).
 
+``--compare denoiser`` times ``TransformerDenoiser.reference_forward`` (every block over the whole token
+sequence, ``before``) against the shipped ``forward`` (the last block on the action tokens alone, ``after``);
+``--compare old`` both references together against the shipped step (the step before both speed-ups).
+
 ``--compare bf16`` times instead the shipped step in float32 (``before``) against the same step with the
 forward pass and loss under ``torch.autocast(dtype=torch.bfloat16)`` (``after``; backward and AdamW as
 Lightning's ``bf16-mixed`` precision runs them), a lever that changes what the step computes.
 
 Prints the median step of each (ms, steps/s), the ratio, process CPU medians, and the largest difference of
-the two losses and gradients on the same batch (for ``pointnet`` the two compute the same function, so float
-rounding only).
+the two losses and gradients on the same batch (for ``pointnet``, ``denoiser`` and ``old`` the two compute the
+same function, so float rounding only).
 ``--set`` overrides go to the CLI, e.g. ``--set data.init_args.num_demos=16`` to time the step without
 generating the config's whole demonstration set (the step does not depend on how many demos there are).
 """
@@ -53,8 +57,22 @@ def _use_reference_pointnet(module: torch.nn.Module) -> int:
     return n
 
 
+def _use_reference_denoiser(module: torch.nn.Module) -> int:
+    """Route every ``TransformerDenoiser`` of ``module`` through ``reference_forward``; returns how many."""
+    from fourierpc.diffusion import TransformerDenoiser
+
+    n = 0
+    for sub in module.modules():
+        if isinstance(sub, TransformerDenoiser):
+            sub.forward = sub.reference_forward  # type: ignore[method-assign]
+            n += 1
+    return n
+
+
 _LABELS = {
     "pointnet": "Point-MAE's concatenating MiniPointNet / the shipped split one",
+    "denoiser": "every denoiser block over the whole sequence / the last block on the action tokens alone",
+    "old": "both references (concatenating MiniPointNet, whole-sequence last block) / the shipped step",
     "bf16": "float32 / bfloat16 autocast of the forward pass and loss",
 }
 
@@ -71,9 +89,11 @@ def main() -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     parser.add_argument(
         "--compare",
-        choices=("pointnet", "bf16"),
+        choices=("pointnet", "denoiser", "old", "bf16"),
         default="pointnet",
         help="pointnet: Point-MAE's concatenating MiniPointNet (before) against the shipped split one (after); "
+        "denoiser: every denoiser block over the whole sequence (before) against the last block on the action "
+        "tokens alone (after); old: both references together (before) against the shipped step; "
         "bf16: float32 (before) against bfloat16 autocast of the forward pass (after)",
     )
     args = parser.parse_args()
@@ -95,8 +115,11 @@ def main() -> int:
     batches = [next(loader) for _ in range(args.batches)]
 
     variants: dict[str, Any] = {"before": copy.deepcopy(module), "after": module}
-    if args.compare == "pointnet" and _use_reference_pointnet(variants["before"]) == 0:
+    if args.compare in ("pointnet", "old") and _use_reference_pointnet(variants["before"]) == 0:
         print(f"{args.config}: the encoder has no MiniPointNet; nothing to compare")
+        return 1
+    if args.compare in ("denoiser", "old") and _use_reference_denoiser(variants["before"]) == 0:
+        print(f"{args.config}: the policy has no TransformerDenoiser; nothing to compare")
         return 1
     device_type = next(module.parameters()).device.type
     autocast = {

@@ -201,6 +201,33 @@ def test_cached_keys_values_give_the_same_output(attention: str) -> None:
     assert torch.allclose(net.forward_cached(x, c, cache), full, atol=1e-5)
 
 
+@pytest.mark.parametrize("attention", ["causal", "prefix", "full"])
+def test_last_block_on_action_tokens_only_is_the_full_pass(attention: str) -> None:
+    """The last block computes the action tokens alone: the same outputs and gradients as the whole sequence."""
+    net = _denoiser(attention, None)
+    goal, obs, pro, x, c = _inputs()
+
+    def whole_sequence() -> torch.Tensor:  # every block over every token, then the action tokens read
+        h = torch.cat([net.prefix(goal, obs, pro), net._suffix(x, c)], dim=1)
+        mask = net._mask(h.shape[1] - net.horizon - 1, h.shape[1], h.device)
+        for block in net.blocks:
+            h, _ = block(h, mask)
+        return net.action_out(net.ln_f(h[:, -net.horizon :]))
+
+    assert torch.equal(whole_sequence(), net.reference_forward(x, c, net.prefix(goal, obs, pro)))
+    outs, grads = [], []
+    for fn in (lambda: net(x, c, net.prefix(goal, obs, pro)), whole_sequence):
+        net.zero_grad()
+        out = fn()
+        (out * torch.linspace(-1, 1, out.numel()).view_as(out)).sum().backward()
+        outs.append(out.detach())
+        grads.append({n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None})
+    assert torch.allclose(outs[0], outs[1], atol=1e-6)
+    assert grads[0].keys() == grads[1].keys()
+    for name in grads[0]:
+        assert torch.allclose(grads[0][name], grads[1][name], atol=1e-5), name
+
+
 @pytest.mark.parametrize(("attention", "invariant"), [("prefix", True), ("full", True), ("causal", False)])
 def test_variable_observation_tokens_have_no_position(attention: str, invariant: bool) -> None:
     # Without position embeddings on variable-count tokens, bidirectional attention over them is

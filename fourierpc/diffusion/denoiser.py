@@ -76,10 +76,17 @@ class _SelfAttention(nn.Module):
         self.resid_dropout = nn.Dropout(resid_dropout)
 
     def forward(
-        self, x: Tensor, mask: Tensor | None, past: tuple[Tensor, Tensor] | None = None
+        self, x: Tensor, mask: Tensor | None, past: tuple[Tensor, Tensor] | None = None, n_out: int | None = None
     ) -> tuple[Tensor, tuple[Tensor, Tensor]]:
         b, n, d = x.shape
-        q, k, v = self.qkv(x).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        if n_out is None:
+            q, k, v = self.qkv(x).view(b, n, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        else:  # queries of the last n_out tokens only; keys and values of all (the same outputs for those tokens)
+            w, bias = self.qkv.weight, self.qkv.bias
+            k, v = F.linear(x, w[d:], bias[d:]).view(b, n, 2, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+            q = F.linear(x[:, -n_out:], w[:d], bias[:d]).view(b, n_out, self.heads, d // self.heads).transpose(1, 2)
+            n = n_out
+            mask = None if mask is None else mask[-n_out:]
         own = (k, v)
         if past is not None:
             k = torch.cat([past[0], k], dim=2)
@@ -105,10 +112,10 @@ class _Block(nn.Module):
         )
 
     def forward(
-        self, x: Tensor, mask: Tensor | None, past: tuple[Tensor, Tensor] | None = None
+        self, x: Tensor, mask: Tensor | None, past: tuple[Tensor, Tensor] | None = None, n_out: int | None = None
     ) -> tuple[Tensor, tuple[Tensor, Tensor]]:
-        a, kv = self.attn(self.ln1(x), mask, past)
-        x = x + a
+        a, kv = self.attn(self.ln1(x), mask, past, n_out)
+        x = (x if n_out is None else x[:, -n_out:]) + a
         x = x + self.mlp(self.ln2(x))
         return x, kv
 
@@ -258,6 +265,33 @@ class TransformerDenoiser(nn.Module):
 
     def forward(self, x_in: Tensor, c_noise: Tensor, prefix: Tensor) -> Tensor:
         """Denoise in one pass over the whole sequence (training).
+
+        The last block computes the action tokens alone, the only ones read after it (see
+        [`reference_forward`][fourierpc.diffusion.TransformerDenoiser.reference_forward]).
+
+        Args:
+            x_in: Scaled noisy actions ``c_in * x`` ``[B, H, A]``.
+            c_noise: Noise conditioning ``[B]``.
+            prefix: Prefix tokens from [`prefix`][fourierpc.diffusion.TransformerDenoiser.prefix].
+
+        Returns:
+            The raw network output ``F`` ``[B, H, A]``.
+        """
+        h = torch.cat([prefix, self._suffix(x_in, c_noise)], dim=1)
+        mask = self._mask(prefix.shape[1], h.shape[1], h.device)
+        for i, block in enumerate(self.blocks):
+            # only the action tokens of the last block are read: its queries, projection and MLP skip the rest
+            h, _ = block(h, mask, n_out=self.horizon if i == len(self.blocks) - 1 else None)
+        return self.action_out(self.ln_f(h[:, -self.horizon :]))
+
+    def reference_forward(self, x_in: Tensor, c_noise: Tensor, prefix: Tensor) -> Tensor:
+        """``forward`` with every block over the whole sequence (the reference the shipped pass is tested on).
+
+        [`forward`][fourierpc.diffusion.TransformerDenoiser.forward] runs its last block on the action tokens
+        alone (the only ones read after it: their queries against every token's keys and values), which skips
+        the last block's queries, output projection and MLP on the prefix and noise tokens. The outputs and
+        gradients are the same up to float rounding (``tests/test_diffusion.py``); this is the plain version,
+        kept for that test and ``benchmarks/step_speed.py --compare denoiser``.
 
         Args:
             x_in: Scaled noisy actions ``c_in * x`` ``[B, H, A]``.
