@@ -7,8 +7,8 @@ chunk before re-planning; an inference-time setting, so one training gives a cur
 
 Four verbs (``probe`` correlates each checkpoint's denoiser estimate with the expert's actions per action
 dimension on validation frames, without rollouts: how much the policy has learned from its conditioning;
-``study`` evaluates groups of runs, one per training seed, with and without Fourier features, at several
-slot clearances and reports through ``fourierpc.analysis``, the bootstrap IQM of ``fourierpc report``:
+``study`` evaluates groups of runs, one per training seed, with and without Fourier features (or any
+labelled groups, ``--group LABEL RUN ...``, such as a factorial's arms), at several slot clearances and reports through ``fourierpc.analysis``, the bootstrap IQM of ``fourierpc report``:
 ``study --ff runs/curves/ff_s0 runs/curves/ff_s1 --noff runs/curves/noff_s0 runs/curves/noff_s1
 --clearances 2 4 8 16 --out runs/curves/study``)::
 
@@ -221,15 +221,52 @@ def probe(args: argparse.Namespace) -> int:
     return 0
 
 
+def study_groups(args: argparse.Namespace) -> dict[str, list[Path]]:
+    """The study's groups of runs by report label (one run per training seed in each group).
+
+    ``--ff`` and ``--noff`` give the groups ``"<method>+FF"`` and ``"<method>"`` (which the report pairs);
+    every ``--group LABEL RUN [RUN ...]`` adds a group under its own label (a factorial's arms: a label
+    ending in ``+FF`` is paired with the same label without it when both are present).
+
+    Args:
+        args: The ``study`` arguments.
+
+    Returns:
+        The groups in the order given.
+
+    Raises:
+        ValueError: No group was given, a ``--group`` names no run, or two groups share a label.
+    """
+    groups: dict[str, list[Path]] = {}
+
+    def add(label: str, runs: list[str]) -> None:
+        if label in groups:
+            raise ValueError(f"study: two groups are labelled {label!r}")
+        if not runs:
+            raise ValueError(f"study: --group {label!r} names no run folder")
+        groups[label] = [Path(r) for r in runs]
+
+    if args.ff:
+        add(f"{args.method}+FF", args.ff)
+    if args.noff:
+        add(args.method, args.noff)
+    for label, *runs in args.group or []:
+        add(label, runs)
+    if not groups:
+        raise ValueError("study: give --ff and --noff, or at least one --group LABEL RUN [RUN ...]")
+    return groups
+
+
 def study_documents(args: argparse.Namespace) -> list[dict[str, Any]]:
     """Evaluate the study's runs and relabel their rollouts as ``fourierpc.analysis`` reads them.
 
-    Every run of ``--ff`` and ``--noff`` is evaluated at checkpoint ``--step`` on the same fixed episodes at
-    every ``--clearances`` value (with ``evaluate_run``, so rollouts already on disk are reused). Each
-    rollout is then written again under ``<out>/rollouts/`` with the group as its ``method``
-    (``"<method>+FF"`` and ``"<method>"``, which ``fourierpc.analysis.report`` pairs) and every episode's
-    ``task`` set to the condition (``"clearance 4 mm"``); the run folder of the checkpoint is the training
-    seed. ``fourierpc report <out>/rollouts`` rebuilds the study's report from these files.
+    Every run of the groups (``study_groups``) is evaluated at checkpoint ``--step`` on the same fixed
+    episodes at every ``--clearances`` value (with ``evaluate_run``, so rollouts already on disk are reused).
+    Each rollout is then written again under ``<out>/rollouts/`` with the group's label as its ``method``
+    (``"<method>+FF"`` and ``"<method>"`` for ``--ff`` / ``--noff``, which ``fourierpc.analysis.report``
+    pairs) and every episode's ``task`` set to the condition (``"clearance 4 mm"``); the run folder of the
+    checkpoint is the training seed. ``fourierpc report <out>/rollouts`` rebuilds the study's report from
+    these files.
 
     Args:
         args: The ``study`` arguments.
@@ -242,7 +279,7 @@ def study_documents(args: argparse.Namespace) -> list[dict[str, Any]]:
     from fourierpc.analysis import load_rollout
     from fourierpc.sim.results import read_results, write_results
 
-    groups = {f"{args.method}+FF": [Path(r) for r in args.ff], args.method: [Path(r) for r in args.noff]}
+    groups = study_groups(args)
     docs = []
     for clearance in args.clearances:
         ns = argparse.Namespace(
@@ -259,7 +296,8 @@ def study_documents(args: argparse.Namespace) -> list[dict[str, Any]]:
                 )
                 result.method = method
                 result.episodes = [replace(e, task=task) for e in result.episodes]
-                out = Path(args.out) / "rollouts" / f"{run.name}_step{args.step}_c{clearance:g}mm.json"
+                name = f"{run.name}_step{args.step}_c{clearance:g}mm_seed{args.seed}_n{args.episodes}.json"
+                out = Path(args.out) / "rollouts" / name
                 docs.append(load_rollout(write_results(result, out)))
     return docs
 
@@ -270,7 +308,7 @@ def study(args: argparse.Namespace) -> int:
     The runs are evaluated and relabelled by ``study_documents``, then reported by
     ``fourierpc.analysis``: ``build_report`` bootstraps each group at each clearance (the paper's protocol:
     seeds, then episodes, 95 % intervals over ``--boot`` simulated experiments; one checkpoint per seed) and
-    flags the clearances where the intervals of the two groups do not overlap; ``write_report`` writes
+    flags the clearances where the intervals of a paired ``+FF`` group and its partner do not overlap; ``write_report`` writes
     ``<out>/report.md``, ``.html``, ``_chart.html``, ``.json`` and ``_tolerance.html`` (the fraction of
     episodes within each final distance). ``--json`` and ``--figure`` write copies of the report's JSON and
     chart elsewhere (for instance under ``docs/figures``).
@@ -364,13 +402,17 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--demos", type=int, default=150, help="num_demos of the data the frames come from")
     q.add_argument("--frames", type=int, default=512, help="validation frames")
     q.add_argument("--threads", type=int, default=None)
-    st = sub.add_parser("study", help="FF against no FF over training seeds and clearances (bootstrap IQM)")
-    st.add_argument("--ff", nargs="+", required=True, help="runs with Fourier features (one per training seed)")
-    st.add_argument("--noff", nargs="+", required=True, help="runs without (one per training seed)")
+    st = sub.add_parser("study", help="groups of runs (FF against no FF) over seeds and clearances (bootstrap IQM)")
+    st.add_argument("--ff", nargs="+", default=[], help="runs with Fourier features (one per training seed)")
+    st.add_argument("--noff", nargs="+", default=[], help="runs without (one per training seed)")
+    st.add_argument(
+        "--group", nargs="+", action="append", metavar="LABEL RUN", default=None,
+        help="a group under its own report label, then its runs (repeat for a factorial's arms)",
+    )  # fmt: skip
     st.add_argument("--step", type=int, default=8000, help="checkpoint evaluated")
     st.add_argument("--clearances", type=float, nargs="+", default=[2, 4, 8, 16], help="slot clearances (mm)")
     st.add_argument("--episodes", type=int, default=50)
-    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--seed", type=int, default=0, help="base evaluation seed (episodes seed..seed+episodes-1)")
     st.add_argument("--action-steps", type=int, default=1)
     st.add_argument("--boot", type=int, default=50_000, help="simulated experiments of the bootstrap")
     st.add_argument("--threads", type=int, default=None)
@@ -380,6 +422,12 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--figure", default=None, help="also write the report's chart (plotly HTML) here")
     args = p.parse_args(argv)
     if args.verb == "study":
+        if args.seed + args.episodes > 100_000:
+            p.error("evaluation seeds must stay below 100000 (the demonstrations' seeds start there)")
+        try:
+            study_groups(args)
+        except ValueError as err:
+            p.error(str(err))
         return study(args)
     if args.verb == "train":
         return train(args)

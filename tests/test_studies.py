@@ -102,3 +102,36 @@ def test_study_scripts_help(script: str) -> None:
     )
     assert done.returncode == 0, done.stderr
     assert "usage:" in done.stdout
+
+
+def test_study_groups_label_a_factorials_arms(tmp_path: Path) -> None:
+    """`--group LABEL RUN ...` reports each arm under its label; the same runs give the same cells."""
+    lc = _load("learning_curve")
+    ff, noff, table = _fake_runs(tmp_path, lc, FIGURES / "precision_study_sixth.json")
+    out = tmp_path / "study"
+    argv = ["study", "--group", "cloud FF, proprio FF+FF", *map(str, ff), "--group", "cloud FF, proprio FF"]
+    argv += [*map(str, noff), "--step", str(table["step"]), "--clearances", "2", "4", "--out", str(out)]
+    assert lc.main(argv) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["methods"] == ["cloud FF, proprio FF", "cloud FF, proprio FF+FF"]
+    assert report["pairs"] == {"cloud FF, proprio FF+FF": "cloud FF, proprio FF"}
+    for cond in table["conditions"][:2]:
+        cell = report["cells"]["cloud FF, proprio FF+FF"][f"clearance {cond['clearance_mm']:g} mm"]
+        assert cell["iqm"] == pytest.approx(cond["FF"]["iqm"], abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["study", "--step", "3000"], "at least one --group"),
+        (["study", "--group", "a", "r1", "--group", "a", "r2"], "two groups are labelled 'a'"),
+        (["study", "--group", "a"], "names no run folder"),
+        (["study", "--group", "a", "r1", "--seed", "99990"], "below 100000"),
+    ],
+)
+def test_study_rejects_bad_groups(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    lc = _load("learning_curve")
+    with pytest.raises(SystemExit) as exc:
+        lc.main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
