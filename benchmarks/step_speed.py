@@ -45,25 +45,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import round_robin  # noqa: E402
 
 
-def _use_reference_pointnet(module: torch.nn.Module) -> int:
-    """Route every ``MiniPointNet`` of ``module`` through ``reference_forward``; returns how many."""
-    from fourierpc.encoders.point_patch import MiniPointNet
-
+def _use_reference(module: torch.nn.Module, kind: type) -> int:
+    """Route every ``kind`` submodule of ``module`` through its ``reference_forward``; returns how many."""
     n = 0
     for sub in module.modules():
-        if isinstance(sub, MiniPointNet):
-            sub.forward = sub.reference_forward  # type: ignore[method-assign]
-            n += 1
-    return n
-
-
-def _use_reference_denoiser(module: torch.nn.Module) -> int:
-    """Route every ``TransformerDenoiser`` of ``module`` through ``reference_forward``; returns how many."""
-    from fourierpc.diffusion import TransformerDenoiser
-
-    n = 0
-    for sub in module.modules():
-        if isinstance(sub, TransformerDenoiser):
+        if isinstance(sub, kind):
             sub.forward = sub.reference_forward  # type: ignore[method-assign]
             n += 1
     return n
@@ -115,10 +101,13 @@ def main() -> int:
     batches = [next(loader) for _ in range(args.batches)]
 
     variants: dict[str, Any] = {"before": copy.deepcopy(module), "after": module}
-    if args.compare in ("pointnet", "old") and _use_reference_pointnet(variants["before"]) == 0:
+    from fourierpc.diffusion import TransformerDenoiser
+    from fourierpc.encoders.point_patch import MiniPointNet
+
+    if args.compare in ("pointnet", "old") and _use_reference(variants["before"], MiniPointNet) == 0:
         print(f"{args.config}: the encoder has no MiniPointNet; nothing to compare")
         return 1
-    if args.compare in ("denoiser", "old") and _use_reference_denoiser(variants["before"]) == 0:
+    if args.compare in ("denoiser", "old") and _use_reference(variants["before"], TransformerDenoiser) == 0:
         print(f"{args.config}: the policy has no TransformerDenoiser; nothing to compare")
         return 1
     device_type = next(module.parameters()).device.type

@@ -277,11 +277,15 @@ class TransformerDenoiser(nn.Module):
         Returns:
             The raw network output ``F`` ``[B, H, A]``.
         """
+        return self._denoise(x_in, c_noise, prefix, trim_last=True)
+
+    def _denoise(self, x_in: Tensor, c_noise: Tensor, prefix: Tensor, trim_last: bool) -> Tensor:
         h = torch.cat([prefix, self._suffix(x_in, c_noise)], dim=1)
         mask = self._mask(prefix.shape[1], h.shape[1], h.device)
+        last = len(self.blocks) - 1
         for i, block in enumerate(self.blocks):
             # only the action tokens of the last block are read: its queries, projection and MLP skip the rest
-            h, _ = block(h, mask, n_out=self.horizon if i == len(self.blocks) - 1 else None)
+            h, _ = block(h, mask, n_out=self.horizon if trim_last and i == last else None)
         return self.action_out(self.ln_f(h[:, -self.horizon :]))
 
     def reference_forward(self, x_in: Tensor, c_noise: Tensor, prefix: Tensor) -> Tensor:
@@ -301,11 +305,7 @@ class TransformerDenoiser(nn.Module):
         Returns:
             The raw network output ``F`` ``[B, H, A]``.
         """
-        h = torch.cat([prefix, self._suffix(x_in, c_noise)], dim=1)
-        mask = self._mask(prefix.shape[1], h.shape[1], h.device)
-        for block in self.blocks:
-            h, _ = block(h, mask)
-        return self.action_out(self.ln_f(h[:, -self.horizon :]))
+        return self._denoise(x_in, c_noise, prefix, trim_last=False)
 
     def cache(self, prefix: Tensor) -> PrefixCache:
         """Compute what every denoising step of one call reuses.
