@@ -2,7 +2,7 @@
 
 Usage:
     python benchmarks/step_speed.py [--config precision.yaml] [--repeats 30] [--threads 2]
-        [--compare pointnet|denoiser|old|bf16] [--set KEY=VALUE ...] [--json FILE]
+        [--compare pointnet|denoiser|old|grouping|bf16] [--set KEY=VALUE ...] [--json FILE]
 
 Builds the config through the real CLI (``fourierpc fit --config ...`` with ``run=False``, ``num_workers 0``),
 takes a few batches from its datamodule and times the whole optimiser step Lightning runs (forward and loss,
@@ -19,6 +19,11 @@ alike:
 sequence, ``before``) against the shipped ``forward`` (the last block on the action tokens alone, ``after``);
 ``--compare old`` both references together against the shipped step (the step before both speed-ups).
 
+``--compare grouping`` times the patch grouping's index backends: FPS and kNN through the native
+libraries on every CPU batch (``fpsample``, one call per cloud, and ``scipy``'s cKDTree: what ``"auto"``
+chose before, ``before``) against the shipped ``"auto"`` (batched torch for a training batch of small
+clouds, ``after``); both select the same indices (FPS exactly, kNN up to ties at equal distance).
+
 ``--compare bf16`` times instead the shipped step in float32 (``before``) against the same step with the
 forward pass and loss under ``torch.autocast(dtype=torch.bfloat16)`` (``after``; backward and AdamW as
 Lightning's ``bf16-mixed`` precision runs them), a lever that changes what the step computes.
@@ -33,9 +38,11 @@ generating the config's whole demonstration set (the step does not depend on how
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -55,10 +62,25 @@ def _use_reference(module: torch.nn.Module, kind: type) -> int:
     return n
 
 
+@contextlib.contextmanager
+def _native_grouping(enabled: bool) -> Iterator[None]:
+    """While ``enabled``, the geometry ops' ``"auto"`` backend takes the native libraries on every CPU batch."""
+    from fourierpc.geometry import sampling
+
+    saved = sampling._NATIVE_BATCH, sampling._NATIVE_POINTS
+    if enabled:
+        sampling._NATIVE_BATCH, sampling._NATIVE_POINTS = 1 << 62, -1
+    try:
+        yield
+    finally:
+        sampling._NATIVE_BATCH, sampling._NATIVE_POINTS = saved
+
+
 _LABELS = {
     "pointnet": "Point-MAE's concatenating MiniPointNet / the shipped split one",
     "denoiser": "every denoiser block over the whole sequence / the last block on the action tokens alone",
     "old": "both references (concatenating MiniPointNet, whole-sequence last block) / the shipped step",
+    "grouping": "FPS and kNN through fpsample and cKDTree / the shipped auto backend (batched torch here)",
     "bf16": "float32 / bfloat16 autocast of the forward pass and loss",
 }
 
@@ -75,11 +97,12 @@ def main() -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     parser.add_argument(
         "--compare",
-        choices=("pointnet", "denoiser", "old", "bf16"),
+        choices=("pointnet", "denoiser", "old", "grouping", "bf16"),
         default="pointnet",
         help="pointnet: Point-MAE's concatenating MiniPointNet (before) against the shipped split one (after); "
         "denoiser: every denoiser block over the whole sequence (before) against the last block on the action "
         "tokens alone (after); old: both references together (before) against the shipped step; "
+        "grouping: FPS and kNN through the native libraries (before) against the shipped auto backend (after); "
         "bf16: float32 (before) against bfloat16 autocast of the forward pass (after)",
     )
     args = parser.parse_args()
@@ -119,7 +142,10 @@ def main() -> int:
     def loss_of(name: str, batch: Any) -> torch.Tensor:
         mod = variants[name]
         obs, actions, goal = mod._unpack(batch)
-        with torch.autocast(device_type, **autocast[name]):
+        with (
+            torch.autocast(device_type, **autocast[name]),
+            _native_grouping(args.compare == "grouping" and name == "before"),
+        ):
             return mod.model.loss(obs, actions, goal).float()
 
     # the same function: loss and gradients of both copies on one batch

@@ -19,7 +19,7 @@ PAIRS = sorted(
 """(Fourier-feature config, its Cartesian baseline) for every shipped ``*_noff.yaml``."""
 
 ONE_SWITCH = {
-    "precision.yaml": ("precision_plain_proprio.yaml", "model.init_args.proprio_fourier"),
+    "precision.yaml": ("precision_proprio_ff.yaml", "model.init_args.proprio_fourier"),
 }
 """Configs that measure one other lever each: (partner, the one key that differs)."""
 

@@ -20,6 +20,7 @@ from fourierpc.geometry import (
 )
 
 HAS_FPSAMPLE = importlib.util.find_spec("fpsample") is not None
+HAS_SCIPY = importlib.util.find_spec("scipy") is not None
 BACKENDS = ["torch", "native"] if HAS_FPSAMPLE else ["torch"]
 
 
@@ -268,3 +269,21 @@ def test_property_padding_never_leaks(clouds, k, size):
         assert torch.isfinite(dist[lengths > 0]).all()
     out, ln = crop_box(pts, -1, 1, lengths)
     assert (ln <= lengths).all() and (out.abs() <= 1).all()
+
+
+@pytest.mark.skipif(not (HAS_FPSAMPLE and HAS_SCIPY), reason="needs fpsample and scipy")
+@pytest.mark.parametrize(("b", "n", "native"), [(1, 1100, True), (7, 500, True), (64, 1100, False), (8, 4096, True)])
+def test_auto_backend_takes_the_libraries_for_few_or_large_clouds_only(b, n, native, monkeypatch):
+    from fourierpc.geometry import sampling
+
+    calls: list[str] = []
+    fps_native, knn_native = sampling._fps_native, sampling._knn_native
+    monkeypatch.setattr(sampling, "_fps_native", lambda *a: calls.append("fps") or fps_native(*a))
+    monkeypatch.setattr(sampling, "_knn_native", lambda *a: calls.append("knn") or knn_native(*a))
+    pts = torch.rand(b, n, 3, generator=torch.Generator().manual_seed(b))
+    idx = farthest_point_sample(pts, 16, backend="auto")
+    _, nn_idx = knn(pts[:, :16], pts, 8, backend="auto")
+    assert calls == (["fps", "knn"] if native else [])
+    # whichever backend ran, the selections are the torch path's
+    assert torch.equal(idx, farthest_point_sample(pts, 16, backend="torch"))
+    assert torch.equal(nn_idx.sort(-1).values, knn(pts[:, :16], pts, 8, backend="torch")[1].sort(-1).values)

@@ -1,12 +1,13 @@
 # Built-in precision task (peg into a 4 mm-clearance slot): PointPatch + Fourier features, EDM policy, rollouts. README's main job.
 # The recipe is the one the learning-curve study measured (docs: guide/learning.md): the cloud in the end
-# effector's frame (EndEffectorFrame, turned with the yaw), Fourier-mapped proprioception, DART-style demonstrations (the
+# effector's frame (EndEffectorFrame, turned with the yaw), plain proprioception, DART-style demonstrations (the
 # data's default), no dropout, log-normal noise levels, lr 1e-3 with warm-up, 500 demos, batch 64, cameras
-# dithered by half a pixel per frame, a fixed step budget.
+# dithered by half a pixel per frame, a fixed step budget; 16 patches and 3 denoiser blocks (1.6x faster steps
+# than 32 and 4, no worse on the learning curve: docs' experiments log, "The main job in 15 minutes").
 seed_everything: 0
 trainer:
   max_epochs: -1
-  max_steps: 2000          # at batch 64: make demo 14 min on a free 2-core CPU (docs: learning.md, "Sixth round")
+  max_steps: 2500          # at batch 64: 40-42/50 over three training seeds; make demo under 15 min on a free 2-core CPU
   default_root_dir: runs/precision
   accelerator: auto
   devices: 1
@@ -25,7 +26,7 @@ trainer:
       init_args:
         dirpath: ${....default_root_dir}/checkpoints   # = trainer.default_root_dir/checkpoints; `--ckpt_path last` resumes from it
         save_last: true
-        every_n_train_steps: 1000
+        every_n_train_steps: 500
         save_top_k: -1
     - class_path: PreemptionCheckpoint        # SIGTERM (cluster pre-emption) saves preempted.ckpt, resumed exactly
       init_args:
@@ -39,7 +40,7 @@ model:
         point_features:
           class_path: FourierFeatures   # the paper's map: L=16, 4 m .. 2 cm (precision_noff.yaml: CartesianFeatures)
           init_args: {num_bands: 16, max_wavelength: 4.0, min_wavelength: 0.02}
-        num_patches: 32
+        num_patches: 16        # 32 (half the cloud covered) learned no better per step at 1.6x the step time
         patch_size: 16
         token_dim: 128
         depth: 1
@@ -48,7 +49,7 @@ model:
     goal_encoder:
       class_path: SentenceGoalEncoder
     embed_dim: 128        # the paper's 256 is precision_paper.yaml; 128 keeps the main job near 15 min on 2 CPU cores
-    num_blocks: 4
+    num_blocks: 3         # the paper's 4 is precision_paper.yaml; 3 learned no worse per step here
     num_heads: 4
     attn_dropout: 0.0         # the paper's 0.3 / 0.1 / 0.1 keep yaw from being learned in a CPU budget
     resid_dropout: 0.0
@@ -56,7 +57,7 @@ model:
     edm:
       class_path: EDM
       init_args: {noise_distribution: lognormal}   # EDM's P_mean -1.2, P_std 1.2
-    proprio_fourier: true     # the peg pose through the paper's Fourier map too (same map as the cloud)
+    proprio_fourier: false    # plain peg pose: its Fourier map adds nothing once the cloud has it (precision_proprio_ff.yaml, 3 seeds)
     reference_frame:
       class_path: EndEffectorFrame   # the cloud relative to the peg tip (obs.ee_pose), turned with its yaw ...
       init_args: {rotation: yaw, action_dims: [0, 1]}   # ... and dx, dy predicted in that frame

@@ -14,6 +14,7 @@ model:
         depth: 4
         pointnet_width: 128
     embed_dim: 256
+    num_blocks: 4
 data:
   init_args:
     batch_size: 64

@@ -1,11 +1,14 @@
 """Farthest point sampling, k-nearest neighbours and patch grouping on padded batches.
 
-Backends: both ops select *indices* with a native library when one is installed and the tensors are on
-the CPU (``fpsample`` for FPS, ``scipy.spatial.cKDTree`` for kNN), and with batched pure-torch code
-otherwise (GPU, or neither library installed). Both backends give the same selections (FPS: identical
-indices; kNN: the same neighbour sets up to ties at equal distance). Pass ``backend="torch"`` to force the
-torch path. When gradients are needed, kNN distances are recomputed in torch from the selected indices,
-so gradients flow to the point coordinates.
+Backends: both ops select *indices* either with a native library (``fpsample`` for FPS,
+``scipy.spatial.cKDTree`` for kNN; CPU only, one call per cloud) or with batched pure-torch code.
+``"auto"`` takes the native library on the CPU for small batches (fewer than 8 clouds: a rollout's single
+observation) and for clouds of more than 2,048 points (its tight per-cloud loops and trees beat batched
+passes over the whole cloud there); batched torch otherwise, which on CPU is faster for a training batch
+of small clouds (``benchmarks/step_speed.py --compare grouping``), and always on GPU. Both backends give
+the same selections (FPS: identical indices; kNN: the same neighbour sets up to ties at equal distance).
+Pass ``backend="torch"`` to force the torch path. When gradients are needed, kNN distances are recomputed
+in torch from the selected indices, so gradients flow to the point coordinates.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ _HAS_FPSAMPLE = importlib.util.find_spec("fpsample") is not None
 _HAS_SCIPY = importlib.util.find_spec("scipy") is not None
 _BACKENDS = ("auto", "torch", "native")
 _KNN_CHUNK = 1 << 24  # distance-matrix elements per torch kNN chunk (64 MB of float32)
+_NATIVE_BATCH = 8  # "auto": the native libraries below this many clouds (their per-cloud calls win there) ...
+_NATIVE_POINTS = 2048  # ... and for clouds larger than this, whatever the batch
 
 
 def valid_mask(points: Tensor, lengths: Tensor | None) -> Tensor:
@@ -59,14 +64,14 @@ def _counts(points: Tensor, lengths: Tensor | None, name: str) -> Tensor:
     return lengths
 
 
-def _use_native(backend: str, points: Tensor, available: bool, name: str, lib: str) -> bool:
+def _use_native(backend: str, points: Tensor, available: bool, name: str, lib: str, prefer: bool = True) -> bool:
     if backend not in _BACKENDS:
         raise ValueError(f"{name}: backend must be one of {_BACKENDS}, got {backend!r}")
     if backend == "native" and not available:
         raise ValueError(f"{name}: backend='native' needs the '{lib}' package, which is not installed")
     if backend == "native" and points.device.type != "cpu":
         raise ValueError(f"{name}: backend='native' runs on CPU tensors only, got device {points.device}")
-    return backend == "native" or (backend == "auto" and available and points.device.type == "cpu")
+    return backend == "native" or (backend == "auto" and prefer and available and points.device.type == "cpu")
 
 
 def _fps_torch(pts: Tensor, k: int, nvalid: Tensor, start: Tensor) -> Tensor:
@@ -120,7 +125,8 @@ def farthest_point_sample(
         k: Number of points to select.
         lengths: Valid counts ``[B]`` or ``None``.
         start: Index of the first selected point (clipped to each cloud's valid range).
-        backend: ``"auto"`` (``fpsample`` on CPU when installed, else torch), ``"torch"`` or ``"native"``.
+        backend: ``"auto"`` (``fpsample`` on CPU when installed, for fewer than 8 clouds or clouds of more
+            than 2,048 points; else batched torch), ``"torch"`` or ``"native"``.
 
     Returns:
         Indices ``[B, k]`` (``int64``). When a cloud has fewer than ``k`` valid points the selection
@@ -140,7 +146,14 @@ def farthest_point_sample(
     st = torch.clamp(torch.full((b,), start, device=points.device), max=(nvalid - 1).clamp(min=0))
     if points.shape[1] == 0:
         idx = torch.zeros(b, k, dtype=torch.long, device=points.device)
-    elif _use_native(backend, points, _HAS_FPSAMPLE, "farthest_point_sample", "fpsample"):
+    elif _use_native(
+        backend,
+        points,
+        _HAS_FPSAMPLE,
+        "farthest_point_sample",
+        "fpsample",
+        b < _NATIVE_BATCH or points.shape[1] > _NATIVE_POINTS,
+    ):
         idx = _fps_native(pts, k, nvalid, st)
     else:
         idx = _fps_torch(pts, k, nvalid, st)
@@ -190,7 +203,8 @@ def knn(
         points: Padded clouds ``[B, N, 3]``.
         k: Number of neighbours.
         lengths: Valid counts of ``points`` ``[B]`` or ``None``.
-        backend: ``"auto"`` (``scipy`` cKDTree on CPU when installed, else torch), ``"torch"`` or ``"native"``.
+        backend: ``"auto"`` (``scipy``'s cKDTree on CPU when installed, for fewer than 8 clouds or clouds of
+            more than 2,048 points; else batched torch), ``"torch"`` or ``"native"``.
 
     Returns:
         ``(dist, idx)``: Euclidean distances ``[B, M, k]`` sorted ascending (differentiable with respect
@@ -224,7 +238,7 @@ def _knn_impl(
     if kk == 0:  # N = 0: every cloud is empty (nothing to index into below)
         idx = torch.zeros(b, query.shape[1], k, dtype=torch.long, device=query.device)
         return torch.full(idx.shape, float("inf"), dtype=torch.float32, device=query.device), idx
-    if _use_native(backend, points, _HAS_SCIPY, "knn", "scipy"):
+    if _use_native(backend, points, _HAS_SCIPY, "knn", "scipy", b < _NATIVE_BATCH or n > _NATIVE_POINTS):
         idx, dist = _knn_native(query.detach().float(), points.detach().float(), kk, nvalid)
     else:
         # centring on each cloud's valid mean keeps the float32 |q|^2 + |p|^2 - 2 q.p expansion accurate
