@@ -2,7 +2,8 @@
 
 Usage:
     python benchmarks/step_speed.py [--config precision.yaml] [--repeats 30] [--threads 2]
-        [--compare pointnet|denoiser|old|grouping|bf16] [--set KEY=VALUE ...] [--json FILE]
+        [--compare pointnet|denoiser|old|grouping|bf16|config] [--set KEY=VALUE ...]
+        [--before-set KEY=VALUE ...] [--json FILE]
 
 Builds the config through the real CLI (``fourierpc fit --config ...`` with ``run=False``, ``num_workers 0``),
 takes a few batches from its datamodule and times the whole optimiser step Lightning runs (forward and loss,
@@ -23,6 +24,12 @@ sequence, ``before``) against the shipped ``forward`` (the last block on the act
 libraries on every CPU batch (``fpsample``, one call per cloud, and ``scipy``'s cKDTree: what ``"auto"``
 chose before, ``before``) against the shipped ``"auto"`` (batched torch for a training batch of small
 clouds, ``after``); both select the same indices (FPS exactly, kNN up to ties at equal distance).
+
+``--compare config`` times another model against the config's: ``before`` is the config with the
+``--before-set`` overrides as well (e.g. the main job as it was, ``--before-set
+model.init_args.encoder.init_args.num_patches=32 --before-set model.init_args.num_blocks=4``), ``after``
+the config itself, on the same batches; a lever that changes what the step computes, so the two have
+different weights and no loss or gradient is compared.
 
 ``--compare bf16`` times instead the shipped step in float32 (``before``) against the same step with the
 forward pass and loss under ``torch.autocast(dtype=torch.bfloat16)`` (``after``; backward and AdamW as
@@ -82,6 +89,7 @@ _LABELS = {
     "old": "both references (concatenating MiniPointNet, whole-sequence last block) / the shipped step",
     "grouping": "FPS and kNN through fpsample and cKDTree / the shipped auto backend (batched torch here)",
     "bf16": "float32 / bfloat16 autocast of the forward pass and loss",
+    "config": "the config with --before-set overrides / the config",
 }
 
 
@@ -97,15 +105,21 @@ def main() -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     parser.add_argument(
         "--compare",
-        choices=("pointnet", "denoiser", "old", "grouping", "bf16"),
+        choices=("pointnet", "denoiser", "old", "grouping", "bf16", "config"),
         default="pointnet",
         help="pointnet: Point-MAE's concatenating MiniPointNet (before) against the shipped split one (after); "
         "denoiser: every denoiser block over the whole sequence (before) against the last block on the action "
         "tokens alone (after); old: both references together (before) against the shipped step; "
         "grouping: FPS and kNN through the native libraries (before) against the shipped auto backend (after); "
-        "bf16: float32 (before) against bfloat16 autocast of the forward pass (after)",
+        "bf16: float32 (before) against bfloat16 autocast of the forward pass (after); "
+        "config: the config with the --before-set overrides (before) against the config (after)",
+    )
+    parser.add_argument(
+        "--before-set", action="append", default=[], help="with --compare config: CLI override of before only"
     )
     args = parser.parse_args()
+    if (args.compare == "config") != bool(args.before_set):
+        parser.error("--before-set goes with --compare config, and --compare config needs at least one")
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -123,7 +137,13 @@ def main() -> int:
     loader = iter(dm.train_dataloader())
     batches = [next(loader) for _ in range(args.batches)]
 
-    variants: dict[str, Any] = {"before": copy.deepcopy(module), "after": module}
+    if args.compare == "config":
+        other = FourierCLI(cli_args + [f"--{s}" for s in args.before_set], run=False).model
+        other.model.set_normalization(dm.normalization_stats())
+        other.ema_model.load_state_dict(other.model.state_dict())
+        variants: dict[str, Any] = {"before": other, "after": module}
+    else:
+        variants = {"before": copy.deepcopy(module), "after": module}
     from fourierpc.diffusion import TransformerDenoiser
     from fourierpc.encoders.point_patch import MiniPointNet
 
@@ -159,7 +179,12 @@ def main() -> int:
         losses[name] = float(loss.detach())
         grads[name] = [p.grad.detach().clone() for p in mod.parameters() if p.grad is not None]
         mod.zero_grad(set_to_none=True)
-    grad_diff = max(float((a - b).abs().max()) for a, b in zip(grads["before"], grads["after"], strict=True))
+    same_model = args.compare != "config"
+    grad_diff = (
+        max(float((a - b).abs().max()) for a, b in zip(grads["before"], grads["after"], strict=True))
+        if same_model
+        else float("nan")
+    )
     grad_scale = max(float(a.abs().max()) for a in grads["before"])
 
     counters = {name: 0 for name in variants}
@@ -197,10 +222,14 @@ def main() -> int:
             f"(process CPU {1000 * cpu[name]:7.1f} ms)"
         )
     print(f"  speed-up before/after: {ratio:.3f}x wall, {cpu['before'] / cpu['after']:.3f}x CPU")
-    print(
-        f"  on one batch: loss {losses['before']:.6f} vs {losses['after']:.6f}; "
-        f"largest gradient difference {grad_diff:.2e} (largest gradient {grad_scale:.2e})"
-    )
+    if same_model:
+        print(
+            f"  on one batch: loss {losses['before']:.6f} vs {losses['after']:.6f}; "
+            f"largest gradient difference {grad_diff:.2e} (largest gradient {grad_scale:.2e})"
+        )
+    else:
+        n_params = {n: sum(p.numel() for p in m.model.parameters()) for n, m in variants.items()}
+        print(f"  two models ({n_params['before']:,} / {n_params['after']:,} parameters): losses not compared")
     if args.json:
         args.json.write_text(
             json.dumps(
@@ -208,12 +237,13 @@ def main() -> int:
                     "config": args.config,
                     "compare": args.compare,
                     "set": args.set,
+                    "before_set": args.before_set,
                     "threads": torch.get_num_threads(),
                     "wall_median_s": wall,
                     "cpu_median_s": cpu,
                     "speedup_wall": ratio,
                     "loss": losses,
-                    "max_grad_difference": grad_diff,
+                    "max_grad_difference": grad_diff if same_model else None,
                 },
                 indent=2,
             )

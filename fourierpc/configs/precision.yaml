@@ -2,8 +2,8 @@
 # The recipe is the one the learning-curve study measured (docs: guide/learning.md): the cloud in the end
 # effector's frame (EndEffectorFrame, turned with the yaw), plain proprioception, DART-style demonstrations (the
 # data's default), no dropout, log-normal noise levels, lr 1e-3 with warm-up, 500 demos, batch 64, cameras
-# dithered by half a pixel per frame, a fixed step budget; 16 patches and 3 denoiser blocks (1.6x faster steps
-# than 32 and 4, no worse on the learning curve: docs' experiments log, "The main job in 15 minutes").
+# dithered by half a pixel per frame, a fixed step budget; 16 patches and 3 denoiser blocks (a 2.0x faster
+# optimiser step than 32 and 4, no worse on the learning curve: docs' experiments log, "The main job in 15 minutes").
 seed_everything: 0
 trainer:
   max_epochs: -1
@@ -40,7 +40,7 @@ model:
         point_features:
           class_path: FourierFeatures   # the paper's map: L=16, 4 m .. 2 cm (precision_noff.yaml: CartesianFeatures)
           init_args: {num_bands: 16, max_wavelength: 4.0, min_wavelength: 0.02}
-        num_patches: 16        # 32 (half the cloud covered) learned no better per step at 1.6x the step time
+        num_patches: 16        # 32 (half the cloud covered) learned no better per step at about 1.6x the step time
         patch_size: 16
         token_dim: 128
         depth: 1
