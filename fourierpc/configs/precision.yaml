@@ -7,7 +7,7 @@
 seed_everything: 0
 trainer:
   max_epochs: -1
-  max_steps: 2500          # at batch 64: 40-42/50 over three training seeds; make demo under 15 min on a free 2-core CPU
+  max_steps: 2500          # at batch 64: 40-42/50 over three seeds; make demo 14-15 min after install on a free 2-core CPU
   default_root_dir: runs/precision
   accelerator: auto
   devices: 1
