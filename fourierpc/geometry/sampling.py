@@ -64,13 +64,15 @@ def _counts(points: Tensor, lengths: Tensor | None, name: str) -> Tensor:
     return lengths
 
 
-def _use_native(backend: str, points: Tensor, available: bool, name: str, lib: str, prefer: bool = True) -> bool:
+def _use_native(backend: str, points: Tensor, available: bool, name: str, lib: str) -> bool:
     if backend not in _BACKENDS:
         raise ValueError(f"{name}: backend must be one of {_BACKENDS}, got {backend!r}")
     if backend == "native" and not available:
         raise ValueError(f"{name}: backend='native' needs the '{lib}' package, which is not installed")
     if backend == "native" and points.device.type != "cpu":
         raise ValueError(f"{name}: backend='native' runs on CPU tensors only, got device {points.device}")
+    # "auto": the per-cloud libraries win for few clouds or large ones; batched torch for a batch of small clouds
+    prefer = points.shape[0] < _NATIVE_BATCH or points.shape[1] > _NATIVE_POINTS
     return backend == "native" or (backend == "auto" and prefer and available and points.device.type == "cpu")
 
 
@@ -146,14 +148,7 @@ def farthest_point_sample(
     st = torch.clamp(torch.full((b,), start, device=points.device), max=(nvalid - 1).clamp(min=0))
     if points.shape[1] == 0:
         idx = torch.zeros(b, k, dtype=torch.long, device=points.device)
-    elif _use_native(
-        backend,
-        points,
-        _HAS_FPSAMPLE,
-        "farthest_point_sample",
-        "fpsample",
-        b < _NATIVE_BATCH or points.shape[1] > _NATIVE_POINTS,
-    ):
+    elif _use_native(backend, points, _HAS_FPSAMPLE, "farthest_point_sample", "fpsample"):
         idx = _fps_native(pts, k, nvalid, st)
     else:
         idx = _fps_torch(pts, k, nvalid, st)
@@ -238,7 +233,7 @@ def _knn_impl(
     if kk == 0:  # N = 0: every cloud is empty (nothing to index into below)
         idx = torch.zeros(b, query.shape[1], k, dtype=torch.long, device=query.device)
         return torch.full(idx.shape, float("inf"), dtype=torch.float32, device=query.device), idx
-    if _use_native(backend, points, _HAS_SCIPY, "knn", "scipy", b < _NATIVE_BATCH or n > _NATIVE_POINTS):
+    if _use_native(backend, points, _HAS_SCIPY, "knn", "scipy"):
         idx, dist = _knn_native(query.detach().float(), points.detach().float(), kk, nvalid)
     else:
         # centring on each cloud's valid mean keeps the float32 |q|^2 + |p|^2 - 2 q.p expansion accurate
