@@ -323,6 +323,32 @@ def test_proprio_fourier_maps_raw_proprio_and_resolves_millimetres(tiny_batch) -
     )
 
 
+def test_proprio_token_off_ignores_the_datas_proprioception(tiny_batch) -> None:  # noqa: ANN001
+    batch = tiny_batch(num=3, horizon=4, proprio_dim=2, target_dim=3)
+    with_token, without = (
+        _policy(proprio_dim=2, target_dim=3),
+        _policy(proprio_dim=2, target_dim=3, proprio_token=False),
+    )
+    assert without.proprio_dim == 0 and not hasattr(without, "proprio_proj")
+    # goal + target token, 1 obs token, and the proprio token only where it is on
+    assert with_token.condition(batch["obs"], batch["goal"]).shape == (3, 4, 32)
+    assert without.condition(batch["obs"], batch["goal"]).shape == (3, 3, 32)
+    # obs.proprio is not read: dropping it or changing it leaves the prefix as it was
+    prefix = without.condition(batch["obs"], batch["goal"])
+    torch.testing.assert_close(without.condition(batch["obs"].replace(proprio=None), batch["goal"]), prefix)
+    moved = batch["obs"].replace(proprio=batch["obs"].proprio + 1.0)
+    torch.testing.assert_close(without.condition(moved, batch["goal"]), prefix)
+    assert not torch.allclose(
+        with_token.condition(moved, batch["goal"]), with_token.condition(batch["obs"], batch["goal"])
+    )
+    without.set_normalization(_stats(batch))  # no proprioception statistics needed
+    assert without.loss(batch["obs"], batch["actions"], batch["goal"]).isfinite()
+    # the stored hyper-parameters rebuild the same policy (the data's proprio_dim kept, the token off)
+    assert (without.init_args["proprio_dim"], without.init_args["proprio_token"]) == (2, False)
+    rebuilt = Policy(TinyEncoder(), LearnedGoalEmbedding(list(GOALS), dim=16), **without.init_args)
+    assert rebuilt.proprio_dim == 0 and not hasattr(rebuilt, "proprio_proj")
+
+
 def test_memory_frame_keeps_the_episodes_first_frame_in_select_action(tiny_batch) -> None:  # noqa: ANN001
     batch = tiny_batch(num=4, horizon=4, proprio_dim=5, history=2)  # frames [memory, current] per sample
     obs = batch["obs"]

@@ -76,6 +76,10 @@ class Policy(nn.Module):
         proprio_fourier: Also map the raw proprioception with the paper's Fourier features (L=16, 4 m .. 2 cm)
             before the proprio token's linear layer (beside the standardised values), so positions in
             metres share the point cloud's representation.
+        proprio_token: ``False``: no proprioception token even when the data has proprioception
+            (``proprio_dim`` then counts as 0 and ``obs.proprio`` is not read). An ablation for a frame
+            that already carries the end effector's pose, such as
+            [`EndEffectorFrame`][fourierpc.frames.EndEffectorFrame], which reads ``obs.ee_pose``.
 
     Attributes:
         init_args: The hyper-parameters this policy was built with (every name of
@@ -107,6 +111,7 @@ class Policy(nn.Module):
         temporal_ensemble: float | None = None,
         cache_kv: bool = True,
         proprio_fourier: bool = False,
+        proprio_token: bool = True,
     ) -> None:
         super().__init__()
         args = dict(locals())
@@ -135,6 +140,9 @@ class Policy(nn.Module):
         self.encoder = encoder
         self.goal_encoder = goal_encoder
         self.action_dim = action_dim
+        self.proprio_token = bool(proprio_token)
+        if not self.proprio_token:
+            proprio_dim = 0
         self.proprio_dim = proprio_dim
         self.target_dim = target_dim
         self.horizon = horizon
