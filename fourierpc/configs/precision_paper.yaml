@@ -3,7 +3,7 @@
 trainer:
   default_root_dir: runs/precision_paper
   max_epochs: 150
-  max_steps: -1          # precision.yaml's 2,000-step budget would end the run long before 150 epochs
+  max_steps: -1          # precision.yaml's 2,500-step budget would end the run long before 150 epochs
 model:
   init_args:
     encoder:
