@@ -207,7 +207,7 @@ def test_load_keeps_every_policy_argument(tmp_path: Path) -> None:
     values = dict(
         horizon=3, history=2, memory_frame=True, embed_dim=16, num_blocks=1, num_heads=2, attn_dropout=0.05,
         resid_dropout=0.02, mlp_dropout=0.01, attention="prefix", num_steps=3, sampler="euler", action_steps=2,
-        temporal_ensemble=0.1, cache_kv=False, proprio_fourier=True, proprio_dim=5, target_dim=3,
+        temporal_ensemble=0.1, cache_kv=False, proprio_fourier=True, proprio_dim=5, proprio_token=False, target_dim=3,
         reference_frame=EndEffectorFrame(rotation="yaw", action_dims=[0, 1], target_dims=2),
         edm=EDM(sigma_max=40.0, noise_distribution="uniform"),
     )  # fmt: skip
