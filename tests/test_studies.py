@@ -137,23 +137,31 @@ def test_study_rejects_bad_groups(argv: list[str], message: str, capsys: pytest.
     assert message in capsys.readouterr().err
 
 
-def test_committed_rollouts_rebuild_the_published_ablation_table() -> None:
-    """The rollouts kept in ``studies/results/ablations_test`` give ``docs/figures/ablations_test.json``.
+@pytest.mark.parametrize(
+    ("folder", "arms"),
+    [
+        ("ablations_test", {"precision.yaml", "proprio token off", "RFF sigma 10", "no VariableJitter"}),
+        ("encoders_test", {"PCM+FF", "PCM"}),
+    ],
+)
+def test_committed_rollouts_rebuild_the_published_tables(folder: str, arms: set[str]) -> None:
+    """The rollouts kept in ``studies/results/<folder>`` give ``docs/figures/<folder>.json``.
 
-    The figure and the tables of the experiments log's section on the paper's ablations are the report of
-    these files; a report rebuilt from them must give the published IQM and intervals exactly, and each
-    arm must hold three training seeds of 50 episodes on the test range at the four clearances.
+    The figures and the tables of the experiments log's sections on the paper's ablations and on the other
+    encoders are the reports of these files; a report rebuilt from them must give the published IQM and
+    intervals exactly, and each arm must hold three training seeds of 50 episodes on the test range at the
+    four clearances.
     """
     from fourierpc.analysis import build_report, load_rollout
     from fourierpc.analysis.report import find_rollout_files
 
-    files = find_rollout_files([ROOT / "studies" / "results" / "ablations_test"])
-    assert len(files) == 4 * 3 * 4
+    files = find_rollout_files([ROOT / "studies" / "results" / folder])
+    assert len(files) == len(arms) * 3 * 4
     docs = [load_rollout(f) for f in files]
     assert {d["seed"] for d in docs} == {5000}
-    published = json.loads((FIGURES / "ablations_test.json").read_text())
+    published = json.loads((FIGURES / f"{folder}.json").read_text())
     rebuilt = build_report(docs, n_boot=published["n_boot"], seed=0).to_dict()
-    assert set(rebuilt["cells"]) == {"precision.yaml", "proprio token off", "RFF sigma 10", "no VariableJitter"}
+    assert set(rebuilt["cells"]) == arms == set(published["cells"])
     for method, tasks in published["cells"].items():
         assert set(tasks) == {"clearance 2 mm", "clearance 4 mm", "clearance 8 mm", "clearance 16 mm", "Overall"}
         for task, cell in tasks.items():
