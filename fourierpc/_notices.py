@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import os
 
-__all__ = ["QUIET_ENV", "inherit_quiet_notices", "quiet_sim_notices"]
+__all__ = ["QUIET_ENV", "drop_messages", "inherit_quiet_notices", "quiet_sim_notices"]
 
 QUIET_ENV = "FOURIERPC_QUIET_NOTICES"
 """Environment variable that the CLI sets to ``1``; worker processes then drop the notices below."""
@@ -27,23 +27,40 @@ _DROPPED: dict[str, tuple[str, ...]] = {
 }
 
 
-class _DropPrefixes(logging.Filter):
-    """Drops the records whose message starts with one of ``prefixes``."""
+class _DropMessages(logging.Filter):
+    """Drops the records whose message starts with one of ``prefixes`` or contains one of ``substrings``."""
 
-    def __init__(self, prefixes: tuple[str, ...]) -> None:
+    def __init__(self, prefixes: tuple[str, ...] = (), substrings: tuple[str, ...] = ()) -> None:
         super().__init__()
         self.prefixes = prefixes
+        self.substrings = substrings
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not record.getMessage().startswith(self.prefixes)
+        message = record.getMessage()
+        return not (message.startswith(self.prefixes) or any(s in message for s in self.substrings))
+
+
+def drop_messages(logger: str, prefixes: tuple[str, ...] = (), substrings: tuple[str, ...] = ()) -> None:
+    """Drop ``logger``'s records that start with one of ``prefixes`` or contain one of ``substrings``.
+
+    Idempotent: the same filter is added to a logger once.
+
+    Args:
+        logger: The logger's name (as given to ``logging.getLogger``).
+        prefixes: Message prefixes to drop.
+        substrings: Message substrings to drop.
+    """
+    log = logging.getLogger(logger)
+    for f in log.filters:
+        if isinstance(f, _DropMessages) and (f.prefixes, f.substrings) == (prefixes, substrings):
+            return
+    log.addFilter(_DropMessages(prefixes, substrings))
 
 
 def quiet_sim_notices() -> None:
     """Drop the simulators' uninformative notices in this process (idempotent; imports no simulator)."""
     for name, prefixes in _DROPPED.items():
-        log = logging.getLogger(name)
-        if not any(isinstance(f, _DropPrefixes) for f in log.filters):
-            log.addFilter(_DropPrefixes(prefixes))
+        drop_messages(name, prefixes=prefixes)
 
 
 def inherit_quiet_notices() -> None:

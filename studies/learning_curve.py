@@ -51,7 +51,10 @@ _CKPT = re.compile(r"step(\d+)\.ckpt$")
 
 
 def train(args: argparse.Namespace) -> int:
-    """Train one run with checkpoints every ``--every`` steps (a ``fourierpc fit`` subprocess)."""
+    """Train one run with checkpoints every ``--every`` steps (a ``fourierpc fit`` subprocess).
+
+    A run folder that already holds step checkpoints resumes from the newest one (at most ``--max-steps``).
+    """
     run = Path(args.out) / args.name
     run.mkdir(parents=True, exist_ok=True)
     cfg = run / "curve_train.yaml"
@@ -80,6 +83,10 @@ def train(args: argparse.Namespace) -> int:
     if args.threads is not None:
         env["OMP_NUM_THREADS"] = str(args.threads)
         overrides.append("--data.init_args.num_workers=0")
+    done = [path for step, path in _checkpoints(run) if step <= args.max_steps]
+    if done and not any(o.startswith("--ckpt_path") for o in args.overrides):
+        overrides.append(f"--ckpt_path={done[-1].resolve()}")  # an interrupted run resumes from its newest step
+        print(f"resuming {args.name} from {done[-1].name}", flush=True)
     cmd = [sys.executable, "-m", "fourierpc", "fit", "--config", str(cfg), *overrides, *args.overrides]
     (run / "command.txt").write_text(" ".join(cmd) + "\n", encoding="utf-8")
     print("+", " ".join(cmd), flush=True)

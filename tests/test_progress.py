@@ -153,6 +153,12 @@ def test_cli_quiet_notices_reach_worker_processes(monkeypatch) -> None:  # noqa:
 
     assert not log.filter(record("mani_skill is not installed with git."))
     assert log.filter(record("No initial pose set for actor builder of my_marker, setting to default pose"))
+    quiet_notices()  # idempotent: one filter per logger however often the CLI is built
+    assert len(log.filters) == 1
+    rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    assert len(rank_zero.filters) == 1
+    tip = rank_zero.makeRecord(rank_zero.name, logging.INFO, __file__, 0, "pip install litlogger for ...", None, None)
+    assert not rank_zero.filter(tip) and rank_zero.filter(record("GPU available: False"))
     # a fresh process (as a spawn worker is) keeps the notices unless it inherits the variable
     code = (
         "import logging; from fourierpc._notices import inherit_quiet_notices; inherit_quiet_notices(); "

@@ -120,6 +120,26 @@ def test_study_groups_label_a_factorials_arms(tmp_path: Path) -> None:
         assert cell["iqm"] == pytest.approx(cond["FF"]["iqm"], abs=1e-12)
 
 
+def test_train_resumes_an_interrupted_run_from_its_newest_checkpoint(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run folder with step checkpoints gets ``--ckpt_path`` of the newest one at or below --max-steps."""
+    lc = _load("learning_curve")
+    calls: list[list[str]] = []
+    monkeypatch.setattr(lc.subprocess, "call", lambda cmd, env=None: calls.append(cmd) or 0)
+    argv = ["train", "--name", "r", "--out", str(tmp_path), "--max-steps", "1000", "--threads", "1"]
+    assert lc.main(argv) == 0
+    assert not any(arg.startswith("--ckpt_path") for arg in calls[-1])  # a new run starts from scratch
+    ckpts = tmp_path / "r" / "checkpoints"
+    ckpts.mkdir()
+    for step in (500, 1000, 1500):
+        (ckpts / f"step{step:06d}.ckpt").write_bytes(b"")
+    assert lc.main(argv) == 0
+    assert f"--ckpt_path={(ckpts / 'step001000.ckpt').resolve()}" in calls[-1]
+    assert lc.main([*argv, "--", "--ckpt_path=last"]) == 0  # the user's own choice wins
+    assert [arg for arg in calls[-1] if arg.startswith("--ckpt_path")] == ["--ckpt_path=last"]
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

@@ -14,13 +14,12 @@ all four applied by [`TrainerSetup`][fourierpc.cli.trainer_setup.TrainerSetup], 
 
 from __future__ import annotations
 
-import logging
 import os
 import sys
 import warnings
 from typing import Any
 
-from fourierpc._notices import QUIET_ENV, quiet_sim_notices
+from fourierpc._notices import QUIET_ENV, drop_messages, quiet_sim_notices
 
 __all__ = ["TrainerSetup", "default_loggers", "line_progress", "quiet_notices", "stage_times"]
 
@@ -112,14 +111,6 @@ def line_progress(config: dict, callbacks: list) -> list:
     return [LineProgress()]
 
 
-class _DropNotices(logging.Filter):
-    """Drops Lightning's log records that tell a user of ``fourierpc`` nothing (its tips for its cloud services)."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        message = record.getMessage()
-        return "litlogger" not in message and "litmodels" not in message
-
-
 def quiet_notices() -> None:
     """Silence the notices of Lightning and torch that say nothing to a user of the CLI (not the library's).
 
@@ -133,9 +124,7 @@ def quiet_notices() -> None:
     os.environ[QUIET_ENV] = "1"
     quiet_sim_notices()
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
-        log = logging.getLogger(name)
-        if not any(isinstance(f, _DropNotices) for f in log.filters):
-            log.addFilter(_DropNotices())
+        drop_messages(name, substrings=("litlogger", "litmodels"))  # tips for Lightning's cloud services
     warnings.filterwarnings("ignore", message=r".*`tensorboardX` has been removed as a dependency")
     warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated")
     warnings.filterwarnings("ignore", message=r"The number of training batches \(\d+\) is smaller than the logging")
