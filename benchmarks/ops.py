@@ -8,7 +8,9 @@ Prints median wall times and the ratio ours/theirs:
 * exact FPS vs fpsample ``fps_sampling`` (same start; identical selections asserted);
 * kNN vs ``scipy.spatial.cKDTree`` (B=32, 256 queries into 8192 points, k=32);
 * voxel downsampling of 32768 points at 1 cm vs Open3D ``voxel_down_sample``;
-* Fourier feature throughput and its cost relative to the first encoder MLP layer it feeds.
+* Fourier feature throughput and its cost relative to the first encoder MLP layer it feeds;
+* the masked max-pool of DP3's per-point features, forward and backward: ``masked_max`` (``max``) vs the
+  same pool with ``amax`` (equal values and gradients asserted).
 
 Peers that are not installed are reported as ``n/a``. GPU rows use the pure-torch backend (``cuda``).
 """
@@ -23,12 +25,13 @@ import sys
 import numpy as np
 import torch
 
+from fourierpc.encoders.common import masked_max
 from fourierpc.features import FourierFeatures
 from fourierpc.geometry import farthest_point_sample, knn, voxel_downsample
 
 if os.path.dirname(os.path.abspath(__file__)) not in sys.path:  # the shared timing helper beside this script
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _timing import median_time  # noqa: E402
+from _timing import median_time, round_robin  # noqa: E402
 
 
 def _has(name: str) -> bool:
@@ -128,6 +131,34 @@ def bench_fourier(repeats: int, quick: bool, device: str) -> None:
     )
 
 
+def bench_pool(repeats: int, quick: bool) -> None:
+    """DP3's pool over per-point features ``[B, N, 256]`` of ragged clouds, forward + backward."""
+    gen = torch.Generator().manual_seed(0)
+    b, n = (8, 512) if quick else (64, 1224)  # the precision task's batch and its largest cloud
+    feats = torch.randn(b, n, 256, generator=gen).relu().requires_grad_(True)
+    mask = torch.arange(n)[None, :] < torch.randint(n * 2 // 3, n + 1, (b,), generator=gen)[:, None]
+    weight = torch.randn(b, 256, generator=gen)
+
+    def amax_pool(x: torch.Tensor) -> torch.Tensor:
+        return x.masked_fill(~mask.unsqueeze(-1), float("-inf")).amax(dim=1)
+
+    grads = {}
+    for name, pool in (("max", lambda x: masked_max(x, mask)), ("amax", amax_pool)):
+        (pool(feats) * weight).sum().backward()
+        grads[name], feats.grad = feats.grad, None
+    assert torch.equal(grads["max"], grads["amax"]), "masked_max: gradients differ from the amax pool"
+
+    def step(pool):  # noqa: ANN001, ANN202
+        def run() -> None:
+            (pool(feats) * weight).sum().backward()
+            feats.grad = None
+
+        return run
+
+    t = round_robin({"max": step(lambda x: masked_max(x, mask)), "amax": step(amax_pool)}, repeats).medians()
+    row(f"masked max-pool fwd+bwd B={b} N={n} C=256", t["max"], t["amax"], 1.0, "theirs: the same pool with amax")
+
+
 def bench_gpu(repeats: int, quick: bool) -> None:
     dev = "cuda"
     gen = torch.Generator(device=dev).manual_seed(0)
@@ -157,7 +188,11 @@ def main(argv: list[str] | None = None) -> None:
         "--threads", type=int, default=1, help="torch CPU threads (default 1: the peers run single-threaded too)"
     )
     parser.add_argument(
-        "--only", nargs="+", choices=["fps", "knn", "voxel", "fourier"], default=None, help="run only these CPU cases"
+        "--only",
+        nargs="+",
+        choices=["fps", "knn", "voxel", "fourier", "pool"],
+        default=None,
+        help="run only these CPU cases",
     )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -167,7 +202,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     if args.device in ("cpu", "all"):
         print(f"{'case':<44} {'ours ms':>10} {'theirs ms':>10} {'ratio':>6} {'target':>7}")
-        only = set(args.only or ["fps", "knn", "voxel", "fourier"])
+        only = set(args.only or ["fps", "knn", "voxel", "fourier", "pool"])
         if "fps" in only:
             bench_fps(args.repeats, args.quick)
         if "knn" in only:
@@ -176,6 +211,8 @@ def main(argv: list[str] | None = None) -> None:
             bench_voxel(args.repeats, args.quick)
         if "fourier" in only:
             bench_fourier(args.repeats, args.quick, "cpu")
+        if "pool" in only:
+            bench_pool(args.repeats, args.quick)
     if args.device in ("cuda", "all") and torch.cuda.is_available():
         print(f"GPU: {torch.cuda.get_device_name()}")
         bench_gpu(args.repeats, args.quick)

@@ -529,3 +529,24 @@ def test_fragments_parse_into_the_policy_signature():
     for path in sorted(CONFIG_DIR.glob("*.yaml")):
         cfg = parser.parse_args(["--model.encoder", str(path)])
         assert cfg.model.encoder.class_path.startswith("fourierpc.encoders."), path.name
+
+
+def test_masked_max_ignores_padding_and_matches_the_amax_pool() -> None:
+    """Padding never wins the max; values and gradients equal the ``amax`` pool's (no ties in random floats)."""
+    from fourierpc.encoders.common import masked_max
+
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(3, 7, 5, generator=gen)
+    x[:, 5:] = 100.0  # padding larger than any real value
+    mask = torch.arange(7)[None, :] < torch.tensor([5, 4, 5])[:, None]
+    weight = torch.randn(3, 5, generator=gen)
+    grads = []
+    for pool in (masked_max, lambda t, m: t.masked_fill(~m.unsqueeze(-1), float("-inf")).amax(dim=1)):
+        leaf = x.clone().requires_grad_(True)
+        out = pool(leaf, mask)
+        assert torch.equal(out, torch.stack([x[i, : int(n)].amax(dim=0) for i, n in enumerate(mask.sum(1))]))
+        (out * weight).sum().backward()
+        grads.append(leaf.grad)
+    assert torch.equal(grads[0], grads[1])
+    assert not grads[0][~mask].any() and (grads[0] != 0).sum() == 3 * 5  # one arg-max entry per cloud and channel
+    assert torch.equal(masked_max(x, None), x.amax(dim=1))

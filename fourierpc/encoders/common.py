@@ -112,6 +112,10 @@ def gather(x: Tensor, idx: Tensor) -> Tensor:
 def masked_max(x: Tensor, mask: Tensor | None, dim: int = 1) -> Tensor:
     """Max over ``dim`` ignoring masked-out entries (they are set to ``-inf`` first).
 
+    ``max`` rather than ``amax``: the values are the same, and its backward scatters the gradient to the
+    arg-max entries instead of comparing the whole input with the result (DP3's pool over ``[B, N, 256]``
+    per-point features; `benchmarks/ops.py --only pool`). Of tied maxima one entry takes the gradient.
+
     Args:
         x: Values ``[B, N, C]`` (``dim`` indexes ``N``).
         mask: Boolean ``[B, N]`` (``True`` = real) or ``None``.
@@ -122,7 +126,7 @@ def masked_max(x: Tensor, mask: Tensor | None, dim: int = 1) -> Tensor:
     """
     if mask is not None:
         x = x.masked_fill(~mask.unsqueeze(-1), float("-inf"))
-    return x.amax(dim=dim)
+    return x.max(dim=dim).values
 
 
 def masked_mean(x: Tensor, mask: Tensor | None, dim: int = 1) -> Tensor:
