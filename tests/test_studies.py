@@ -160,32 +160,36 @@ def test_study_rejects_bad_groups(argv: list[str], message: str, capsys: pytest.
 @pytest.mark.parametrize(
     ("folder", "arms"),
     [
-        ("ablations_test", {"precision.yaml", "proprio token off", "RFF sigma 10", "no VariableJitter"}),
-        ("encoders_test", {"PCM+FF", "PCM"}),
+        (
+            "ablations_test",
+            dict.fromkeys(["precision.yaml", "proprio token off", "RFF sigma 10", "no VariableJitter"], 3),
+        ),
+        ("encoders_test", {"PCM+FF": 3, "PCM": 3, "DP3+FF": 2, "DP3": 2}),  # DP3's third seed is still to run
     ],
 )
-def test_committed_rollouts_rebuild_the_published_tables(folder: str, arms: set[str]) -> None:
+def test_committed_rollouts_rebuild_the_published_tables(folder: str, arms: dict[str, int]) -> None:
     """The rollouts kept in ``studies/results/<folder>`` give ``docs/figures/<folder>.json``.
 
     The figures and the tables of the experiments log's sections on the paper's ablations and on the other
     encoders are the reports of these files; a report rebuilt from them must give the published IQM and
-    intervals exactly, and each arm must hold three training seeds of 50 episodes on the test range at the
-    four clearances.
+    intervals exactly, and each arm must hold its training seeds (``arms``: label -> seeds) of 50 episodes on
+    the test range at the four clearances.
     """
     from fourierpc.analysis import build_report, load_rollout
     from fourierpc.analysis.report import find_rollout_files
 
     files = find_rollout_files([ROOT / "studies" / "results" / folder])
-    assert len(files) == len(arms) * 3 * 4
+    assert len(files) == sum(arms.values()) * 4
     docs = [load_rollout(f) for f in files]
     assert {d["seed"] for d in docs} == {5000}
     published = json.loads((FIGURES / f"{folder}.json").read_text())
     rebuilt = build_report(docs, n_boot=published["n_boot"], seed=0).to_dict()
-    assert set(rebuilt["cells"]) == arms == set(published["cells"])
+    assert set(rebuilt["cells"]) == set(arms) == set(published["cells"])
     for method, tasks in published["cells"].items():
         assert set(tasks) == {"clearance 2 mm", "clearance 4 mm", "clearance 8 mm", "clearance 16 mm", "Overall"}
         for task, cell in tasks.items():
             got = rebuilt["cells"][method][task]
-            assert got["n_seeds"] == 3 and got["n_episodes"] == (600 if task == "Overall" else 150), (method, task)
+            n = arms[method]
+            assert got["n_seeds"] == n and got["n_episodes"] == 50 * n * (4 if task == "Overall" else 1), (method, task)
             for key in ("iqm", "low", "high"):
                 assert got[key] == pytest.approx(cell[key], abs=1e-12), (method, task, key)
