@@ -164,7 +164,7 @@ def test_study_rejects_bad_groups(argv: list[str], message: str, capsys: pytest.
             "ablations_test",
             dict.fromkeys(["precision.yaml", "proprio token off", "RFF sigma 10", "no VariableJitter"], 3),
         ),
-        ("encoders_test", {"PCM+FF": 3, "PCM": 3, "DP3+FF": 2, "DP3": 2}),  # DP3's third seed is still to run
+        ("encoders_test", {"PCM+FF": 3, "PCM": 3, "DP3+FF": 3, "DP3": 3}),
     ],
 )
 def test_committed_rollouts_rebuild_the_published_tables(folder: str, arms: dict[str, int]) -> None:

@@ -1,7 +1,7 @@
 # Built-in precision task with the DP3 encoder + Fourier features (per-point MLP, max-pool, 1 token).
 # extends: precision.yaml
-# 2 of 3 training seeds x 3,000 steps (--trainer.max_steps=3000), episodes 5000-5049 at 2/4/8/16 mm: 22.5 % [17.8, 27.5] against
-# precision_dp3_noff.yaml's 37.5 % [31.8, 43.5]: DP3 does not learn the task at this budget, and FF hurts it (docs' experiments log, "DP3 with the recipe").
+# 3 training seeds x 3,000 steps (--trainer.max_steps=3000), episodes 5000-5049 at 2/4/8/16 mm: 19.0 % [13.8, 24.3] against
+# precision_dp3_noff.yaml's 35.6 % [31.2, 40.3]: DP3 does not learn the task at this budget, and FF hurts it (docs' experiments log, "DP3 with the recipe").
 trainer:
   default_root_dir: runs/precision_dp3
 model:
