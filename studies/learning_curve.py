@@ -182,7 +182,7 @@ def probe(args: argparse.Namespace) -> int:
     """What each checkpoint has learned from its conditioning, per action dimension, without rollouts.
 
     For validation frames, the denoiser's estimate ``D(a + sigma n; sigma)`` of the first action of the chunk is
-    correlated with the expert's action at several noise levels. At large ``sigma`` the noisy input carries no
+    correlated with the expert's action (in the policy's reference frame, as it is trained) at several noise levels. At large ``sigma`` the noisy input carries no
     information, so the correlation measures how well the policy predicts the action from the observation and
     goal alone (its conditional mean); at small ``sigma`` it approaches 1 for any network (the input is the answer).
     """
@@ -210,7 +210,7 @@ def probe(args: argparse.Namespace) -> int:
             dm.setup("fit")
             batch = next(iter(dm.val_dataloader()))
             gen = torch.Generator().manual_seed(0)
-            x0 = policy.action_norm.normalize(batch["actions"].float())
+            x0 = policy.action_norm.normalize(policy.labels(batch["actions"].float(), batch["obs"]))  # its frame
             with torch.inference_mode():
                 prefix = policy.condition(batch["obs"], batch["goal"])
                 cells = []

@@ -95,7 +95,7 @@ def test_study_reports_published_iqm_through_analysis(tmp_path: Path, published:
     assert again["cells"] == report["cells"]
 
 
-@pytest.mark.parametrize("script", ["learning_curve.py", "precision_study.py"])
+@pytest.mark.parametrize("script", ["learning_curve.py", "precision_study.py", "token_probe.py"])
 def test_study_scripts_help(script: str) -> None:
     done = subprocess.run(
         [sys.executable, str(ROOT / "studies" / script), "--help"], capture_output=True, text=True, timeout=120
@@ -193,3 +193,59 @@ def test_committed_rollouts_rebuild_the_published_tables(folder: str, arms: dict
             assert got["n_seeds"] == n and got["n_episodes"] == 50 * n * (4 if task == "Overall" else 1), (method, task)
             for key in ("iqm", "low", "high"):
                 assert got[key] == pytest.approx(cell[key], abs=1e-12), (method, task, key)
+
+
+def test_token_probe_ridge_recovers_a_linear_signal_and_not_noise() -> None:
+    import torch
+
+    tp = _load("token_probe")
+    gen = torch.Generator().manual_seed(0)
+    x, x_test = torch.randn(400, 12, generator=gen), torch.randn(200, 12, generator=gen)
+    w = torch.randn(12, 2, generator=gen)
+    noise = lambda n: 0.05 * torch.randn(n, 2, generator=gen)  # noqa: E731
+    r2, lam = tp.ridge_r2(x, x @ w + noise(400), x_test, x_test @ w + noise(200))
+    assert r2.shape == (2,) and bool((r2 > 0.98).all()) and lam in tp.LAMBDAS
+    r2, _ = tp.ridge_r2(x, torch.randn(400, 2, generator=gen), x_test, torch.randn(200, 2, generator=gen))
+    assert bool((r2 < 0.1).all())  # features that carry nothing predict nothing on held-out rows
+    with pytest.raises(ValueError, match="do not pair up"):
+        tp.ridge_r2(x, torch.randn(399, 2), x_test, x_test @ w)
+    with pytest.raises(ValueError, match="at least 10"):
+        tp.ridge_r2(x[:5], (x @ w)[:5], x_test, x_test @ w)
+
+
+def test_token_probe_reads_tokens_and_framed_motion_and_the_runs_data(tmp_path: Path, tiny_batch) -> None:
+    import torch
+    from _tiny import GOALS, TinyEncoder
+
+    from fourierpc.frames import EndEffectorFrame, yaw_quaternion
+    from fourierpc.goals import LearnedGoalEmbedding
+    from fourierpc.policy import Policy
+
+    tp = _load("token_probe")
+    frame = EndEffectorFrame(rotation="yaw", action_dims=[0, 1])
+    policy = Policy(
+        TinyEncoder(), LearnedGoalEmbedding(list(GOALS), dim=16), action_dim=2, horizon=4, reference_frame=frame,
+        embed_dim=32, num_blocks=1, num_heads=2,
+    ).eval()  # fmt: skip
+    batches = []
+    for seed in range(3):
+        batch = tiny_batch(num=4, seed=seed)
+        pose = torch.cat([torch.rand(4, 3), yaw_quaternion(torch.rand(4) * 2 - 1)], dim=-1)
+        batch["obs"].ee_pose = pose
+        batches.append(batch)
+    tokens, motion = tp.tokens_and_motion(policy, batches, max_frames=10)
+    assert tokens.shape == (10, policy.encoder.num_tokens * policy.encoder.token_dim) and motion.shape == (10, 2)
+    first = batches[0]
+    torch.testing.assert_close(motion[:4], policy.labels(first["actions"].float(), first["obs"]).sum(1))
+    assert not torch.allclose(motion[:4], first["actions"].float().sum(1))  # the frame turned the motion
+    # a run's data arguments come from its config's extends chain, without augmentation
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "curve_train.yaml").write_text(
+        f"# extends: {ROOT / 'fourierpc/configs/precision_dp3.yaml'}\ntrainer: {{}}\n"
+    )
+    args = tp.data_args(run)
+    assert args["num_demos"] == 500 and args["miss_prob"] == 0.5 and args["env_overrides"] == {"pixel_jitter": 0.5}
+    assert "train_transform" not in args and "num_workers" not in args
+    with pytest.raises(FileNotFoundError, match="curve_train.yaml"):
+        tp.data_args(tmp_path)
