@@ -91,13 +91,11 @@ def tokens_and_motion(policy: Any, loader: Any, max_frames: int) -> tuple[Tensor
     Returns:
         ``(tokens [N, n * D], motion [N, A])`` with the motion in the policy's reference frame.
     """
-    t = policy.history
     feats, motion, seen = [], [], 0
     with torch.inference_mode():
         for batch in loader:
             obs, actions = batch["obs"], batch["actions"].float()
-            frame = policy.reference_frame
-            tokens = policy.encoder(frame.observation(obs, frame.current_pose(obs, t), t))
+            tokens = policy.encode(obs)
             b = actions.shape[0]
             feats.append(tokens.reshape(b, -1).float())
             motion.append(policy.labels(actions, obs).sum(1).float())

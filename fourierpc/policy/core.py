@@ -214,6 +214,21 @@ class Policy(nn.Module):
             raise ValueError(f"Policy: got {len(goals)} goal strings for a batch of {batch}")
         return goals
 
+    def encode(self, obs: Observation) -> Tensor:
+        """The point-cloud encoder's tokens of an observation in the policy's reference frame.
+
+        Args:
+            obs: Observation with leading dimension ``B * history``.
+
+        Returns:
+            The encoder's tokens ``[B * history, n, token_dim]`` (before the projection to ``embed_dim``).
+        """
+        return self.encoder(self._in_frame(obs))
+
+    def _in_frame(self, obs: Observation) -> Observation:
+        """The observation in the frame of each sample's current pose (``reference_frame``)."""
+        return self.reference_frame.observation(obs, self.reference_frame.current_pose(obs, self.history), self.history)
+
     def condition(self, obs: Observation, goal: Sequence[str] | str) -> Tensor:
         """Encode observation (once) and goal into the denoiser's prefix tokens.
 
@@ -232,7 +247,7 @@ class Policy(nn.Module):
             raise ValueError(f"Policy: observation batch {obs.batch_size} is not a multiple of history={t}")
         b = obs.batch_size // t
         goals = self._goals(goal, b)
-        obs = self.reference_frame.observation(obs, self.reference_frame.current_pose(obs, t), t)
+        obs = self._in_frame(obs)
         tokens = self.encoder(obs)
         if tokens.ndim != 3 or tokens.shape[0] != b * t:
             raise ValueError(
